@@ -107,3 +107,19 @@ def test_pseudo_label_quality_bad_input():
         pseudo_label_quality([Boxes.empty("world")], [Boxes.empty()])
     q = pseudo_label_quality([Boxes.empty()], [Boxes.empty()], {"Vehicle": 0.5}, ranges=None)
     assert set(q) == {"custom/Vehicle/all"}
+
+
+def test_pseudo_label_quality_view_ties_ap_and_flips():
+    g = _boxes([[10, 0, 0.8, 4, 1.8, 1.5, 0], [0, 20, 0.8, 4, 1.8, 1.5, 0],
+                [80, 0, 0.8, 4, 1.8, 1.5, 0]], ["Vehicle"] * 3, num_points=[50, 50, 50])
+    # two identical labels on the first car: the higher score wins the tie, the other is FP;
+    # a flipped label on the second car (outside +-60 deg) and one on the 80 m car are not scored
+    p = _boxes([[10, 0, 0.8, 4, 1.8, 1.5, 0], [10, 0, 0.8, 4, 1.8, 1.5, 0],
+                [0, 20, 0.8, 4, 1.8, 1.5, 3.1416], [80, 0, 0.8, 4, 1.8, 1.5, 0]],
+               ["Vehicle"] * 4, scores=[0.3, 0.9, 0.9, 0.9])
+    q = pseudo_label_quality([p], [g], {"Vehicle": 0.7}, fov_deg=60.0, max_range=75.0)["custom/Vehicle/all"]
+    assert (q["tp"], q["fp"], q["fn"], q["num_pred"]) == (1, 1, 0, 2)
+    assert q["ap"] == 1.0  # the TP has the higher score
+    q = pseudo_label_quality([p], [g], {"Vehicle": 0.7}, ranges=None)["custom/Vehicle/all"]
+    assert (q["tp"], q["fp"], q["fn"]) == (3, 1, 0)
+    assert q["heading_flipped"] == pytest.approx(1 / 3) and q["size_error_rel"] == 0.0

@@ -34,10 +34,18 @@ def test_ap_orders_by_score_and_duplicates_are_fp():
     assert quality([low_first], [gt])["Vehicle"]["all"]["ap"] == 0.5
 
 
-def test_ground_truth_without_points_is_ignored():
+def test_ground_truth_without_points_is_removed_waymo_protocol():
     gt = _gt().with_(num_points=[100, 0, 30])
     q = quality([_gt()], [gt])["Vehicle"]["all"]
-    assert (q["tp"], q["fp"], q["num_gt"]) == (1, 0, 1)
+    # the label on the empty car is a false positive (Waymo: empty ground truth is removed)
+    assert (q["tp"], q["fp"], q["num_gt"]) == (1, 1, 1)
+
+
+def test_range_bins_use_3d_distance():
+    # BEV distance 29.9 m, 3-D distance 30.05 m: the 30-50 m bin (Waymo's RANGE breakdown)
+    gt = Boxes(np.array([[29.9, 0, 3.0, 4, 2, 1.5, 0]]), ["Vehicle"], num_points=[10])
+    q = quality([gt], [gt])["Vehicle"]
+    assert q["0-30m"]["num_gt"] == 0 and q["30-50m"]["tp"] == 1
 
 
 def test_outside_fov_and_range_not_scored():
@@ -55,8 +63,8 @@ def test_report_and_markdown():
     assert "| Cyclist |" not in md  # no ground truth and no boxes: row omitted
 
 
-def test_agrees_with_evaluation_module_on_a_clean_case():
-    ev = __import__("pytest").importorskip("fast3d.evaluation.pseudo_labels")
+def test_is_a_view_of_the_evaluation_scorer():
+    from fast3d.evaluation import pseudo_label_quality
     rng = np.random.default_rng(0)
     gt, pred = [], []
     for _ in range(5):
@@ -67,8 +75,10 @@ def test_agrees_with_evaluation_module_on_a_clean_case():
                     scores=rng.uniform(0.5, 1, 6))
         gt.append(g)
         pred.append(p)
-    mine = quality(pred, gt, QualityConfig(fov_deg=None))["Vehicle"]["all"]
-    theirs = ev.pseudo_label_quality(pred, gt, {"Vehicle": 0.7}, ranges=None)
-    t = next(v for k, v in theirs.items() if k.endswith("Vehicle/all"))
-    assert 0 < mine["tp"] < 30
-    assert (mine["tp"], mine["fp"], mine["fn"]) == (t["tp"], t["fp"], t["fn"])
+    mine = quality(pred, gt)["Vehicle"]
+    theirs = pseudo_label_quality(pred, gt, {"Vehicle": 0.7}, fov_deg=60.0, max_range=75.0)
+    assert 0 < mine["all"]["tp"] < 30
+    for name, key in (("all", "all"), ("30-50m", "30-50")):
+        t = theirs[f"custom/Vehicle/{key}"]
+        assert (mine[name]["tp"], mine[name]["fp"], mine[name]["fn"]) == (t["tp"], t["fp"], t["fn"])
+        assert mine[name]["ap"] == t["ap"] and mine[name]["center_err_m"] == t["translation_error"]

@@ -42,3 +42,16 @@ def test_label_quality_known_values():
     assert q["precision"] == pytest.approx(50.0) and q["recall"] == pytest.approx(25.0)
     empty = label_quality([[Boxes.empty()]], [[Boxes.empty()]])
     assert empty["precision"] is None and empty["recall"] is None
+
+
+def test_label_quality_is_the_evaluation_scorer_pooled():
+    from fast3d.evaluation import pseudo_label_quality
+    gt = _gt()
+    labels = [Boxes(gt[0].boxes + [0.3, 0, 0, 0, 0, 0, 0], gt[0].classes),
+              Boxes(gt[1].boxes[:1], ["Vehicle"])]
+    q = label_quality([gt], [labels], iou_set="strict")
+    ref = pseudo_label_quality(labels, gt, {"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5},
+                               ranges=None, fov_deg=60.0, max_range=75.0)
+    tp = sum(r["tp"] for r in ref.values())
+    assert q["num_gt"] == sum(r["num_gt"] for r in ref.values()) == 3  # one car outside +-60 deg
+    assert q["precision"] == pytest.approx(100.0 * tp / 3) and tp == 2  # pedestrian: IoU 0.45

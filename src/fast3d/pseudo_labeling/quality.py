@@ -4,13 +4,12 @@ For every stage, class and range: precision, recall and average precision of the
 at the paper's IoU thresholds (Vehicle 0.7, Pedestrian and Cyclist 0.5, Sec. 4.1), with the box
 errors of the matches (centre distance, relative size error, heading error).
 
-Matching is greedy by confidence, frame by frame and class by class, each ground-truth box matched
-at most once (the KITTI/Waymo protocol). Ground truth outside the pseudo-labelling field of view or
-without points is ignored (with the pseudo-labels matched to it); pseudo-labels outside the field
-of view or beyond 75 m are not scored. The range
-split uses the BEV distance from the sensor of each box (ground truth and pseudo-labels
-separately). This module is the project-local report; :mod:`fast3d.evaluation` holds the
-Waymo-style metrics used for the trained detectors.
+The scoring itself is :func:`fast3d.evaluation.pseudo_label_quality` (the project's one
+pseudo-label scorer, Waymo protocol: maximum-IoU one-to-one matching, ground truth without points
+removed, 3-D centre distance for range bins and the 75 m limit); this module holds the report's
+configuration, its per-stage JSON layout (schema ``fast3d.pseudo_label_quality``) and the
+markdown table. Until 2026-12-12 it had its own scorer (greedy matching by confidence, BEV
+distance, pseudo-labels on empty ground truth ignored rather than counted false).
 """
 
 from __future__ import annotations
@@ -20,13 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import Fast3DError
-from ..geometry import iou_3d, iou_bev, yaw_difference
+from ..evaluation.pseudo_labels import pseudo_label_quality
+from ..evaluation.waymo import range_label
 from ..records import Boxes, CLASS_NAMES
-from ..tracking.motion import in_fov
 from ..tracking.threads import single_threaded
 
 SCHEMA = "fast3d.pseudo_label_quality"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: scored by fast3d.evaluation.pseudo_label_quality (Waymo protocol)
 
 
 @dataclass(frozen=True)
@@ -37,103 +36,45 @@ class QualityConfig:
                                                        ("Cyclist", 0.5))
     """IoU needed for a match, per class (Sec. 4.1: 0.7 vehicles, 0.5 pedestrians/cyclists)."""
     ranges: tuple[tuple[float, float], ...] = ((0.0, 30.0), (30.0, 50.0), (50.0, 75.0))
-    """Metres (BEV distance from the sensor), the paper's range bins (Sec. 4.1); "all" spans
-    them (0-75 m): boxes beyond are not scored, as in the paper."""
+    """Metres (3-D centre distance from the sensor, as Waymo's range breakdown), the paper's
+    range bins (Sec. 4.1); "all" spans them (0-75 m): boxes beyond are not scored."""
     box_type: str = "3d"
     """``"3d"`` or ``"bev"`` IoU."""
     fov_deg: float | None = 60.0
     """Degrees, only boxes inside this half-angle field of view are scored (Sec. 4.1)."""
     min_gt_points: int = 1
-    """Ground truth with fewer LiDAR points is ignored (where counts are known), and so are the
-    pseudo-labels matched to it (Waymo protocol)."""
+    """Ground truth with fewer LiDAR points is removed (where counts are known, Waymo protocol:
+    1); a pseudo-label on such an object counts as a false positive."""
 
 
-def _ap(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
-    """All-point interpolated average precision."""
-    if n_gt == 0 or scores.size == 0:
-        return float("nan") if n_gt == 0 else 0.0
-    o = np.argsort(-scores, kind="stable")
-    t = tp[o].astype(float)
-    ctp, cfp = np.cumsum(t), np.cumsum(1 - t)
-    rec, prec = ctp / n_gt, ctp / np.maximum(ctp + cfp, 1e-12)
-    prec = np.maximum.accumulate(prec[::-1])[::-1]
-    r = np.concatenate([[0.0], rec])
-    return float(np.sum((r[1:] - r[:-1]) * prec))
-
-
-def _match_frame(p: Boxes, g: Boxes, g_ignore: np.ndarray, thr: float, box_type: str):
-    """Greedy matching of one frame/class by confidence.
-
-    Returns ``(tp (P,), ignored (P,), gt_of_pred (P,))``; a prediction matched to an ignored
-    ground-truth box (no points) counts neither as true nor as false positive.
-    """
-    tp = np.zeros(len(p), bool)
-    ign = np.zeros(len(p), bool)
-    gi = np.full(len(p), -1)
-    if len(p) == 0 or len(g) == 0:
-        return tp, ign, gi
-    iou = (iou_3d if box_type == "3d" else iou_bev)(p.boxes, g.boxes)  # (P, G)
-    used = np.zeros(len(g), bool)
-    for i in np.argsort(-p.scores, kind="stable"):
-        cand = np.where(used, -1.0, iou[i])
-        j = int(np.argmax(cand))
-        if cand[j] >= thr:
-            used[j] = True
-            if g_ignore[j]:
-                ign[i] = True
-            else:
-                tp[i], gi[i] = True, j
-    return tp, ign, gi
-
-
-def _keep(b: Boxes, cfg: QualityConfig, cls: str, rng: tuple[float, float]) -> Boxes:
-    m = (b.classes == cls) & in_fov(b.boxes, cfg.fov_deg)
-    d = np.hypot(b.boxes[:, 0], b.boxes[:, 1])
-    m &= (d >= rng[0]) & (d < rng[1])
-    return b.select(m)
+def _legacy(r: dict) -> dict:
+    """The report's field names (and units) for one shard of the evaluation scorer's output."""
+    def num(v, scale=1.0):
+        return float("nan") if v is None else scale * v
+    return {"tp": r["tp"], "fp": r["fp"], "fn": r["fn"], "num_gt": r["num_gt"],
+            "precision": num(r["precision"]), "recall": num(r["recall"]), "ap": num(r["ap"]),
+            "center_err_m": num(r["translation_error"]), "size_err_rel": num(r["size_error_rel"]),
+            "yaw_err_deg": num(r["heading_error"], 180.0 / np.pi),
+            "heading_flipped": num(r["heading_flipped"])}
 
 
 @single_threaded
 def quality(pred: list[Boxes], gt: list[Boxes], cfg: QualityConfig = QualityConfig()) -> dict:
-    """Scores of one stage: ``{class: {range_name: {tp, fp, fn, precision, recall, ap,
+    """Scores of one stage: ``{class: {range_name: {tp, fp, fn, num_gt, precision, recall, ap,
     center_err_m, size_err_rel, yaw_err_deg, heading_flipped}}}`` over all frames given
     (``heading_flipped``: fraction of matches whose heading is off by more than 90 deg, which
-    IoU cannot see)."""
+    IoU cannot see). A view of :func:`fast3d.evaluation.pseudo_label_quality` (``NaN`` where
+    that returns ``None``)."""
     if len(pred) != len(gt):
         raise Fast3DError(f"{len(pred)} predicted frames for {len(gt)} ground-truth frames")
-    ranges = list(cfg.ranges) + [(min(r[0] for r in cfg.ranges), max(r[1] for r in cfg.ranges))]
-    names = [f"{a:g}-{b:g}m" for a, b in cfg.ranges] + ["all"]
+    res = pseudo_label_quality(pred, gt, {"custom": dict(cfg.iou_thresholds)}, ranges=cfg.ranges,
+                               box_type=cfg.box_type, min_gt_points=cfg.min_gt_points,
+                               fov_deg=cfg.fov_deg, max_range=max(r[1] for r in cfg.ranges))
     out: dict = {}
-    for cls, thr in cfg.iou_thresholds:
-        out[cls] = {}
-        for rname, rg in zip(names, ranges):
-            scores, tps, errs = [], [], []
-            n_gt = 0
-            for p, g in zip(pred, gt):
-                p, g = _keep(p, cfg, cls, rg), _keep(g, cfg, cls, rg)
-                g_ign = (g.num_points >= 0) & (g.num_points < cfg.min_gt_points)
-                n_gt += int((~g_ign).sum())
-                tp, ign, gi = _match_frame(p, g, g_ign, thr, cfg.box_type)
-                scores.append(p.scores[~ign])
-                tps.append(tp[~ign])
-                if tp.any():
-                    pb, gb = p.boxes[tp], g.boxes[gi[tp]]
-                    errs.append(np.column_stack([
-                        np.linalg.norm(pb[:, :3] - gb[:, :3], axis=1),
-                        np.abs(pb[:, 3:6] / gb[:, 3:6] - 1).mean(axis=1),
-                        np.degrees(np.abs(yaw_difference(pb[:, 6], gb[:, 6])))]))
-            s, t = np.concatenate(scores), np.concatenate(tps)
-            e = np.concatenate(errs) if errs else np.full((0, 3), np.nan)
-            ntp = int(t.sum())
-            out[cls][rname] = {
-                "tp": ntp, "fp": int(t.size - ntp), "fn": int(n_gt - ntp), "num_gt": n_gt,
-                "precision": ntp / t.size if t.size else float("nan"),
-                "recall": ntp / n_gt if n_gt else float("nan"),
-                "ap": _ap(s, t, n_gt),
-                "center_err_m": float(e[:, 0].mean()) if len(e) else float("nan"),
-                "size_err_rel": float(e[:, 1].mean()) if len(e) else float("nan"),
-                "yaw_err_deg": float(e[:, 2].mean()) if len(e) else float("nan"),
-                "heading_flipped": float((e[:, 2] > 90).mean()) if len(e) else float("nan")}
+    for cls, _ in cfg.iou_thresholds:
+        out[cls] = {f"{a:g}-{b:g}m": _legacy(res[f"custom/{cls}/{range_label(a, b)}"])
+                    for a, b in cfg.ranges}
+        out[cls]["all"] = _legacy(res[f"custom/{cls}/all"])
     return out
 
 

@@ -6,8 +6,9 @@ sequences into the report's metrics dict ``M`` (see :mod:`.report`) with the Way
 0-30 / 30-50 / 50-75 m, front view +-45 deg, percent.
 
 :func:`label_quality` scores pseudo-labels against the target training ground truth (used for the
-report only, never by the pipeline): one-to-one same-class matches at 3-D IoU, precision =
-matches / labels, recall = matches / ground truth.
+report only, never by the pipeline) with the project's one pseudo-label scorer,
+:func:`fast3d.evaluation.pseudo_label_quality`: precision = matches / labels, recall = matches /
+ground truth.
 """
 
 from __future__ import annotations
@@ -15,9 +16,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from ..geometry import iou_3d, iou_bev
 from ..records import CLASS_NAMES, Boxes
 from .report import IOU_SETS, RANGES
 
@@ -69,44 +68,37 @@ def detection_metrics(gt: Sequence[Boxes], pred: Sequence[Boxes], fov_deg: float
     return out
 
 
-def _in_view(b: Boxes, fov_deg: float | None, max_range: float) -> np.ndarray:
-    xy = b.boxes[:, :2]
-    ok = np.hypot(xy[:, 0], xy[:, 1]) < max_range
-    if fov_deg is not None:
-        ok &= np.abs(np.degrees(np.arctan2(xy[:, 1], xy[:, 0]))) <= fov_deg
-    return ok
-
-
 def label_quality(gt: Sequence[Sequence[Boxes]], labels: Sequence[Sequence[Boxes]],
                   iou_set: str = "loose", fov_deg: float | None = 60.0, max_range: float = 75.0,
                   box_type: str = "3d") -> dict:
-    """Precision and recall (percent) of pseudo-labels against ground truth.
+    """Precision and recall (percent) of pseudo-labels against ground truth, all classes pooled:
+    a view of :func:`fast3d.evaluation.pseudo_label_quality` (Waymo protocol: ground truth
+    without points removed, field of view and the 3-D centre distance ``< max_range`` on both
+    sides, one-to-one maximum-IoU same-class matching).
 
     Args:
         gt, labels: per sequence, per frame boxes (sensor frame) of the same frames.
         iou_set: ``strict`` or ``loose`` class IoU thresholds.
         box_type: ``3d`` or ``bev`` IoU.
         fov_deg: half-angle (degrees) of the region scored (the pseudo-labelling FOV, Sec. 4.1).
+        max_range: metres, 3-D centre distance limit.
     Returns:
         ``{"precision": %, "recall": %, "count": labels, "num_gt": ground truth}``; precision is
         ``None`` without labels, recall ``None`` without ground truth.
     """
-    thr = IOU_SETS[iou_set]
-    tp = n_lab = n_gt = 0
+    from ..evaluation.pseudo_labels import pseudo_label_quality
+
+    flat_gt, flat_lab = [], []
     for gs, ls in zip(gt, labels, strict=True):
-        for g, lab in zip(gs, ls, strict=True):
-            g = g.select(_in_view(g, fov_deg, max_range) & (g.num_points != 0))
-            lab = lab.select(_in_view(lab, fov_deg, max_range))
-            n_lab += len(lab)
-            n_gt += len(g)
-            if not len(g) or not len(lab):
-                continue
-            iou = (iou_3d if box_type == "3d" else iou_bev)(lab.boxes, g.boxes)  # (L, G)
-            same = lab.classes[:, None] == g.classes[None, :]
-            need = np.array([thr[c] for c in g.classes])[None, :]
-            w = np.where(same & (iou >= need), iou, 0.0)
-            r, c = linear_sum_assignment(-w)
-            tp += int((w[r, c] > 0).sum())
+        if len(gs) != len(ls):
+            raise ValueError(f"{len(ls)} frames of labels but {len(gs)} of ground truth")
+        flat_gt.extend(gs)
+        flat_lab.extend(ls)
+    res = pseudo_label_quality(flat_lab, flat_gt, {iou_set: IOU_SETS[iou_set]}, ranges=None,
+                               box_type=box_type, fov_deg=fov_deg, max_range=max_range)
+    tp = sum(r["tp"] for r in res.values())
+    n_lab = sum(r["num_pred"] for r in res.values())
+    n_gt = sum(r["num_gt"] for r in res.values())
     return {"precision": None if n_lab == 0 else 100.0 * tp / n_lab,
             "recall": None if n_gt == 0 else 100.0 * tp / n_gt, "count": n_lab, "num_gt": n_gt}
 
