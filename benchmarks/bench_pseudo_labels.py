@@ -122,7 +122,7 @@ def _kalman(frames, flows, thresholded, cfg):
     from fast3d.refinement import refine, frame_times
     _, ref_cfg = cfg.resolved()
     times = frame_times(frames, 0.1)
-    kal = track_kalman(to_world(frames, thresholded), times).to_trackset(frames)
+    kal = track_kalman(to_world(frames, thresholded), times).to_trackset(frames, flows)
     st = refine(kal, frames, flows, ref_cfg)
     sensor = stages_to_sensor(frames, {"t": st["tracked"], "c": st["completed"]})
     return {BASELINE_STAGES[0]: sensor["t"], BASELINE_STAGES[1]: sensor["c"]}

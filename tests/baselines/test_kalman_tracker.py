@@ -93,3 +93,30 @@ def test_velocity_estimate_and_trackset():
     assert isinstance(tset, ts.TrackSet)
     assert tset.num_tracks == 1 and len(tset) == 10 and tset.is_detection.all()
     assert tset.to_boxes()[3].boxes[0, 0] == pytest.approx(out.per_frame()[3].boxes[0, 0])
+
+
+def test_trackset_point_counts_match_the_flow_trackers():
+    """to_trackset(frames, flows) fills num_points / object_points as the flow-aware tracker does
+    (same boxes -> same counts; object points exclude ground and the box's bottom 30 %)."""
+    from fast3d.geometry import transform_boxes
+    from fast3d.pseudo_labeling.synthetic import detections_from_gt, line_scene
+    from fast3d.tracking import track_sequence
+    frames, flows = line_scene(12, velocity=(0.0, 0.0), points=200)
+    dets = [d.with_(boxes=transform_boxes(d.boxes, f.pose), frame="world")
+            for f, d in zip(frames, detections_from_gt(frames, np.ones(12, bool)))]
+    ref = track_sequence(frames, dets, flows)  # exact detections of a static car: state = GT
+    kal = track_kalman(dets, [f.timestamp for f in frames])
+    # same boxes as the flow tracker's, so the counts must agree row by row
+    kal = type(kal)(kal.track_id, kal.frame_index, ref.boxes.copy(), kal.scores, kal.is_detection,
+                    kal.det_boxes, kal.det_num_points, kal.velocity, kal.classes, kal.num_frames)
+    ts = kal.to_trackset(frames, flows)
+    np.testing.assert_array_equal(ts.num_points, ref.num_points)
+    np.testing.assert_array_equal(ts.object_points, ref.object_points)
+    assert (ts.object_points > 0).all() and (ts.object_points < ts.num_points).all()  # ground out
+    np.testing.assert_array_equal(ts.det_num_points, ref.det_num_points)
+    # without flows the ground flags are unknown: only the upper-70 % rule applies
+    no_flow = kal.to_trackset(frames)
+    assert (no_flow.object_points >= ts.object_points).all()
+    assert (kal.to_trackset().object_points == -1).all()  # no frames: unknown
+    with pytest.raises(ValueError):
+        kal.to_trackset(frames[:3])

@@ -100,32 +100,51 @@ class KalmanTracks:
         """``bool`` per row of :meth:`per_frame`: observed (True) or coasted (False)."""
         return [self.is_detection[self.frame_index == f] for f in range(self.num_frames)]
 
-    def to_trackset(self, frames=None):
+    def to_trackset(self, frames=None, flows=None, upper_fraction: float | None = None):
         """The same tracks as a :class:`fast3d.tracking.trackset.TrackSet`, the flow tracker's
         output record, so they can go through the same refinement (Sec. 3.3).
 
-        ``frames`` (the sequence's :class:`~fast3d.records.Frame` list) fills ``num_points``
-        (points inside each state box) and ``det_num_points`` (inside each matched detection),
-        as the flow tracker does; without it the detections' own counts are used.
+        With ``frames`` (the sequence's :class:`~fast3d.records.Frame` list) the point counts are
+        filled exactly as the flow tracker fills them (same points-in-boxes query): ``num_points``
+        (points inside each state box), ``det_num_points`` (inside each matched detection) and
+        ``object_points`` (points in the upper ``upper_fraction`` of each state box not flagged
+        ground by ``flows[i].is_ground``; default the tracker's
+        :attr:`~fast3d.tracking.config.TrackerConfig.termination_upper_fraction`). Without
+        ``frames`` the detections' own counts are used and ``object_points`` stays unknown
+        (``-1``).
         """
-        from ..geometry import count_points_in_boxes, transform_points
+        from ..tracking.config import TrackerConfig
+        from ..tracking.motion import count_object_points, points_in_world_boxes
         from ..tracking.trackset import TrackSet
 
+        if upper_fraction is None:
+            upper_fraction = TrackerConfig().termination_upper_fraction
         npts = np.where(self.is_detection, self.det_num_points, 0).astype(np.int32)
         det_npts = self.det_num_points.copy()
+        obj = None
         if frames is not None:
+            if len(frames) != self.num_frames:
+                raise ValueError(f"{len(frames)} frames for tracks of {self.num_frames} frames")
+            obj = np.full(len(self.track_id), -1, np.int64)
             for f, fr in enumerate(frames):
-                m = self.frame_index == f
-                if m.any():
-                    world = transform_points(fr.pose, fr.xyz.astype(np.float64))
-                    npts[m] = count_points_in_boxes(world, self.boxes[m])
-                    md = m & self.is_detection
-                    det_npts[md] = count_points_in_boxes(world, self.det_boxes[md])
+                rows = np.flatnonzero(self.frame_index == f)
+                if rows.size == 0:
+                    continue
+                dr = rows[self.is_detection[rows]]
+                indptr, idx, bs = points_in_world_boxes(
+                    fr, np.concatenate([self.boxes[rows], self.det_boxes[dr]]))
+                cnt = np.diff(indptr)
+                npts[rows] = cnt[:rows.size]
+                det_npts[dr] = cnt[rows.size:]
+                flow = flows[f] if flows is not None and f < len(flows) else None
+                obj[rows] = count_object_points(fr, flow, idx[:indptr[rows.size]],
+                                                indptr[:rows.size + 1], bs[:rows.size],
+                                                upper_fraction)
         ids, first = np.unique(self.track_id, return_index=True)
         return TrackSet(self.track_id, self.frame_index, self.boxes, self.scores,
                         self.is_detection, npts, self.det_boxes, det_npts,
                         self.velocity, np.zeros(len(self.track_id), np.int8), ids,
-                        self.classes[first], self.num_frames)
+                        self.classes[first], self.num_frames, obj)
 
 
 _N = 10  # state size

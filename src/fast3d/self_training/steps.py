@@ -115,7 +115,7 @@ def pseudo_labels(frames: list[Frame], detections: list[Boxes], flows: list[Flow
     elif method.labels == "kalman":
         thr = threshold_detections(frames, detections, pl_cfg)
         kt = track_kalman(to_world(frames, thr), [f.timestamp for f in frames], kalman_cfg)
-        stages = refine(kt.to_trackset(frames), frames, flows, ref_cfg)
+        stages = refine(kt.to_trackset(frames, flows, tr_cfg.termination_upper_fraction), frames, flows, ref_cfg)
     else:  # pragma: no cover - guarded by the config's Literal
         raise Fast3DError(f"unknown label source {method.labels!r}")
     stages = _ablate(stages, frames, flows, method, ref_cfg)

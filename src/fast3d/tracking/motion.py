@@ -175,6 +175,19 @@ def upper_mask(points_z: np.ndarray, indptr: np.ndarray, boxes_sensor: np.ndarra
     return points_z >= floor[box_of]
 
 
+def count_object_points(frame: Frame, flow: Flow | None, idx: np.ndarray, indptr: np.ndarray,
+                        boxes_sensor: np.ndarray, upper_fraction: float) -> np.ndarray:
+    """``int64 (B,)`` the object points of each box: CSR entries ``idx`` (points of ``frame``
+    per box, ``indptr``) in the upper ``upper_fraction`` of the box that ``flow`` does not flag
+    as ground (all non-ground when ``flow`` or its ground flags are unknown). The count behind
+    ``TrackSet.object_points`` (tracker termination, trimming, backward completion)."""
+    keep = upper_mask(frame.points[idx, 2], indptr, boxes_sensor, upper_fraction)
+    if flow is not None and flow.is_ground is not None and len(flow) == len(frame.points):
+        keep &= ~flow.is_ground[idx]
+    box_of = np.repeat(np.arange(boxes_sensor.shape[0]), np.diff(indptr))
+    return np.bincount(box_of[keep], minlength=boxes_sensor.shape[0])
+
+
 def mean_flow(flow: Flow | None, num_points: int, indptr: np.ndarray, indices: np.ndarray,
               keep: np.ndarray | None = None, ignore_ground: bool = True):
     """Mean flow of the points inside each box.

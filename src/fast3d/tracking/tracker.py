@@ -28,7 +28,8 @@ from ..errors import Fast3DError
 from ..geometry import iou_3d, iou_bev, wrap_yaw, yaw_difference
 from ..records import Boxes, Flow, Frame
 from .config import TrackerConfig
-from .motion import frame_dt, gate_velocity, in_fov, mean_flow, points_in_world_boxes, upper_mask
+from .motion import (count_object_points, frame_dt, gate_velocity, in_fov, mean_flow,
+                     points_in_world_boxes, upper_mask)
 from .threads import single_threaded
 from .trackset import TrackSet
 
@@ -73,16 +74,6 @@ def weighted_update(pred: np.ndarray, conf: np.ndarray, det: np.ndarray, det_con
                          pred[:, 6])
     new_conf = (ct[:, 0] ** 2 + cd[:, 0] ** 2) / (ct[:, 0] + cd[:, 0])
     return new, new_conf
-
-
-def _object_points(frame: Frame, flow: Flow | None, idx: np.ndarray, indptr: np.ndarray,
-                   boxes_sensor: np.ndarray, upper_fraction: float) -> np.ndarray:
-    """``int (B,)`` points per box in its upper ``upper_fraction`` that are not flagged ground."""
-    keep = upper_mask(frame.points[idx, 2], indptr, boxes_sensor, upper_fraction)
-    if flow is not None and flow.is_ground is not None and len(flow) == len(frame.points):
-        keep &= ~flow.is_ground[idx]
-    box_of = np.repeat(np.arange(boxes_sensor.shape[0]), np.diff(indptr))
-    return np.bincount(box_of[keep], minlength=boxes_sensor.shape[0])
 
 
 @single_threaded
@@ -156,7 +147,7 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
             np.zeros(0, np.int64)
         # 6. termination
         track_idx = indices[:indptr[k]]
-        obj = _object_points(frame, flows[i] if i < len(flows) else None, track_idx,
+        obj = count_object_points(frame, flows[i] if i < len(flows) else None, track_idx,
                              indptr[:k + 1], bs[:k], cfg.termination_upper_fraction)
         moving = has_vel & (np.linalg.norm(vel[:, :2], axis=1) > cfg.moving_speed)
         is_det = assigned >= 0
