@@ -71,7 +71,7 @@ def test_raised_slab_is_found_but_not_reported_as_ground():
     rng = np.random.default_rng(3)
     road = np.c_[rng.uniform(-30, 30, (20000, 2)), rng.normal(0, 0.02, 20000)]
     road = road[road[:, 1] < 5]
-    slab = np.c_[rng.uniform(-30, 30, 8000), rng.uniform(5, 14, 8000), 0.6 + rng.normal(0, 0.02, 8000)]
+    slab = np.c_[rng.uniform(-30, 30, 8000), rng.uniform(5, 14, 8000), 0.4 + rng.normal(0, 0.02, 8000)]
     person = _blob(rng, [0, 9, 1.5], n=200, size=(0.5, 0.5, 1.7))
     pts = np.concatenate([road, slab, person])
     g, raised = ground_mask(pts, GroundConfig(), np.random.default_rng(0), raised=True)
@@ -79,3 +79,17 @@ def test_raised_slab_is_found_but_not_reported_as_ground():
     assert g[:nr].mean() > 0.98
     assert (g | raised)[nr:nr + ns].mean() > 0.9
     assert not (g | raised)[nr + ns:][person[:, 2] > 1.0].any()
+
+
+def test_high_flat_surfaces_are_not_a_raised_level():
+    """Car roofs (~1.5 m above the road) pass the plane test but lie too high for a slab."""
+    rng = np.random.default_rng(4)
+    road = np.c_[rng.uniform(-30, 30, (20000, 2)), rng.normal(0, 0.02, 20000)]
+    roofs = np.c_[rng.uniform(-30, 30, 8000), rng.uniform(5, 14, 8000),
+                  1.5 + rng.normal(0, 0.02, 8000)]
+    pts = np.concatenate([road, roofs])
+    _, raised = ground_mask(pts, GroundConfig(), np.random.default_rng(0), raised=True)
+    assert raised[len(road):].mean() < 0.05
+    _, raised = ground_mask(pts, GroundConfig(raised_max_height=0.0), np.random.default_rng(0),
+                            raised=True)
+    assert raised[len(road):].mean() > 0.9              # the old behaviour, for contrast

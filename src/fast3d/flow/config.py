@@ -60,6 +60,11 @@ class GroundConfig:
     it; these points are not reported as ground and can still get an object's motion."""
     raised_min_fraction: float = 0.3
     """fraction of a tile's remaining points a raised ground level must hold."""
+    raised_max_height: float = 0.5
+    """m, a raised level must lie at most this high (mean) above the tile's ground plane:
+    curbs and sidewalk slabs are 0.1-0.3 m high, whereas the flat roofs of cars (1.4-1.7 m)
+    and the heads of a crowd passed the plane test too and were then kept out of the
+    clustering (their objects lost those points); 0 disables."""
 
     def __post_init__(self) -> None:
         if self.method not in ("global", "local", "none"):
@@ -148,6 +153,11 @@ class ICPFlowConfig:
     """fraction by which the transform must lower the RMS residual (capped at ``icp_max_dist``)
     of the identity (no motion), else the cluster is static (walls and poles slide under ICP
     without a real gain)."""
+    small_extent: float = 1.5
+    """m, candidates at most this long in x and y (pedestrian-sized) need only
+    ``small_min_improvement`` over no motion; 0 disables."""
+    small_min_improvement: float = 0.1
+    """``min_improvement`` of small candidates."""
     static_speed: float = 0.25
     """m/s, transforms slower than this are snapped to zero motion (sensor noise level)."""
     max_grade: float = 0.15

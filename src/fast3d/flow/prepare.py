@@ -130,10 +130,10 @@ def ground_mask(points: np.ndarray, cfg: GroundConfig, rng: np.random.Generator,
     ground = final < cfg.distance
     if not raised:
         return ground
-    return ground, _second_level(pts, inv, len(uniq), ground, cfg, rng)
+    return ground, _second_level(pts, inv, len(uniq), ground, final, cfg, rng)
 
 
-def _second_level(pts, inv, n_tiles, ground, cfg: GroundConfig, rng) -> np.ndarray:
+def _second_level(pts, inv, n_tiles, ground, height, cfg: GroundConfig, rng) -> np.ndarray:
     """A second, raised ground level per tile: sidewalk slabs, terraces, ramps.
 
     Among a tile's non-ground points, RANSAC finds the best near-horizontal plane; it counts if
@@ -158,6 +158,10 @@ def _second_level(pts, inv, n_tiles, ground, cfg: GroundConfig, rng) -> np.ndarr
     on = np.abs(s2) < 2 * cfg.fit_distance
     n_on = np.bincount(rt, on.astype(np.float64), len(tiles))
     big = ok2 & (n_on >= np.maximum(cfg.min_tile_points, cfg.raised_min_fraction * cnt[tiles]))
+    if cfg.raised_max_height > 0:
+        # a slab, not a car roof or a row of heads: its points lie low above the ground plane
+        lift = np.bincount(rt, np.where(on, height[rest], 0.0), len(tiles)) / np.maximum(n_on, 1)
+        big &= lift <= cfg.raised_max_height
     # footprint test: the 1 m cells holding plane points must have (almost) nothing below it
     c = np.floor(pts[rest, :2]).astype(np.int64)
     key = ((c[:, 0] + (1 << 20)) << 21) + (c[:, 1] + (1 << 20))

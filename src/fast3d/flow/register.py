@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .clusters import _group_bounds
 from .config import ICPFlowConfig
 from .rigid import SharedTree, batched_icp, histogram_translation, residuals, thin_candidates
 
@@ -67,14 +68,19 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
         slide = thin & (inl1 - inl_n < cfg.thin_inlier_gain)
         r[slide] = np.eye(3)
         t[slide] = t_n[slide]
+    lo, hi = _group_bounds(np.ascontiguousarray(x[:, :2]), o_s, k)
+    small = (hi - lo).max(1) <= cfg.small_extent             # pedestrian-sized
+    speed = np.linalg.norm(t[:, :2], axis=1) / dt
+    z_max = cfg.max_grade * speed * dt + cfg.z_tolerance
     res = rms_res(r, t)
     inl = np.bincount(o_s, res < cfg.inlier_dist, k) / npts
     rms = np.sqrt(np.bincount(o_s, res ** 2, k) / npts)
-    speed = np.linalg.norm(t[:, :2], axis=1) / dt
+    gain = np.full(k, 1.0 - cfg.min_improvement)
+    gain[small] = 1.0 - cfg.small_min_improvement
     accepted = ((inl >= cfg.min_inlier_ratio)
-                & (rms <= (1.0 - cfg.min_improvement) * rms0)
+                & (rms <= gain * rms0)
                 & (speed <= cfg.max_speed) & (speed >= cfg.static_speed)
-                & (np.abs(t[:, 2]) <= cfg.max_grade * speed * dt + cfg.z_tolerance))
+                & (np.abs(t[:, 2]) <= z_max + 1e-9))
     return r, t, accepted, inl, rms, rms0, tree, npts
 
 
