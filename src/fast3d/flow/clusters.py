@@ -60,6 +60,34 @@ def voxel_clusters(points: np.ndarray, voxel: float) -> np.ndarray:
     return lab[inv].astype(np.int64)
 
 
+def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float) -> np.ndarray:
+    """Connected components of an over-large cluster after taking off its floor layer.
+
+    A pedestrian standing on a sidewalk that RANSAC kept (uneven ground, or a slab too narrow
+    for its tile) is connected through it to every hedge and wall nearby. The floor layer,
+    points within ``band`` (m) of the lowest point of their ``cell``-sized x-y square, is
+    taken off; the rest is clustered with ``voxel``; the floor points form one extra label
+    (static: too large to be an object). ``band <= 0`` clusters all points as they are.
+
+    Returns:
+        ``int64 (M,)`` labels ``0 .. C-1``.
+    """
+    if band <= 0 or len(points) == 0:
+        return voxel_clusters(points, voxel)
+    c = np.floor(points[:, :2] / cell).astype(np.int64)
+    _, inv = np.unique(c[:, 0] * (1 << 32) + c[:, 1], return_inverse=True)
+    inv = inv.reshape(-1)
+    zmin = np.full(int(inv.max()) + 1, np.inf)
+    np.minimum.at(zmin, inv, points[:, 2])
+    floor = points[:, 2] - zmin[inv] < band
+    lab = np.empty(len(points), np.int64)
+    rest = np.nonzero(~floor)[0]
+    sub = voxel_clusters(points[rest], voxel)
+    lab[rest] = sub
+    lab[floor] = int(sub.max()) + 1 if len(sub) else 0
+    return lab
+
+
 @njit(cache=True)
 def _group_bounds(xy, labels, n):  # pragma: no cover - compiled
     lo = np.full((n, 2), np.inf)
@@ -166,9 +194,9 @@ def object_candidates(src: np.ndarray, dst: np.ndarray, cfg: ICPFlowConfig, dt: 
         # components too large to be one object (a pedestrian brushing a hedge) are split
         # again with a finer voxel
         _, _, e0 = cluster_stats(src, sub, nsub)
-        big = np.nonzero(e0[sub] > cfg.max_cluster_extent)[0]
+        big = np.nonzero(e0[sub] > (cfg.fine_extent or cfg.max_cluster_extent))[0]
         if len(big):
-            fine = voxel_clusters(src[big], cfg.fine_voxel)
+            fine = split_off_floor(src[big], cfg.fine_voxel, cfg.floor_cell, cfg.floor_band)
             sub = sub.copy()
             sub[big] = nsub + fine
             _, sub = np.unique(sub, return_inverse=True)

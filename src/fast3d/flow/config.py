@@ -96,6 +96,16 @@ class ICPFlowConfig:
     fine_voxel: float = 0.2
     """m, frame-t components larger than ``max_cluster_extent`` are split again with this
     voxel (objects touching structures); 0 disables."""
+    fine_extent: float = 12.0
+    """m, frame-t components longer than this in x or y are split again with ``fine_voxel``;
+    0 means ``max_cluster_extent``."""
+    floor_band: float = 0.2
+    """m, before that finer split, points within this height of the lowest point of their
+    ``floor_cell`` square (a sidewalk that RANSAC kept, the foot of a hedge) are taken off,
+    so that a pedestrian standing on it separates from its surroundings; 0 disables (not in
+    ICP-Flow, whose ground removal is assumed perfect)."""
+    floor_cell: float = 1.0
+    """m, x-y cell of that floor layer."""
     min_cluster_points: int = 8
     """points (both frames together) a two-frame cluster needs to be considered."""
     huge_margin: float = 1.0
@@ -158,6 +168,11 @@ class ICPFlowConfig:
     ``small_min_improvement`` over no motion; 0 disables."""
     small_min_improvement: float = 0.1
     """``min_improvement`` of small candidates."""
+    small_planar: bool = True
+    """small candidates are fitted with an x-y translation only (no rotation, no vertical
+    motion): a pedestrian's swinging limbs and one-sided view make ICP tilt, climb and turn
+    it, whereas its box only needs the mean motion (a departure from ICP-Flow's full 3-D
+    transform)."""
     static_speed: float = 0.25
     """m/s, transforms slower than this are snapped to zero motion (sensor noise level)."""
     max_grade: float = 0.15

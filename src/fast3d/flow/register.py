@@ -42,8 +42,11 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
     t_cen /= np.maximum(np.bincount(o_d, minlength=k), 1)[:, None]      # target centroid shift
     t_cen[:, 2] = 0.0
     t0 = np.concatenate([t_hist, t_cen[None], np.zeros((1, k, 3))])
+    lo, hi = _group_bounds(np.ascontiguousarray(x[:, :2]), o_s, k)
+    small = (hi - lo).max(1) <= cfg.small_extent             # pedestrian-sized
     r, t = batched_icp(x, o_s, tree, t0, cfg.icp_iterations, cfg.icp_max_dist,
-                       cfg.icp_min_dist, cfg.prune_after, workers, cfg.icp_trim)
+                       cfg.icp_min_dist, cfg.prune_after, workers, cfg.icp_trim,
+                       small if cfg.small_planar else None)
     npts = np.bincount(o_s, minlength=k)
     cap = cfg.icp_max_dist
 
@@ -68,8 +71,6 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
         slide = thin & (inl1 - inl_n < cfg.thin_inlier_gain)
         r[slide] = np.eye(3)
         t[slide] = t_n[slide]
-    lo, hi = _group_bounds(np.ascontiguousarray(x[:, :2]), o_s, k)
-    small = (hi - lo).max(1) <= cfg.small_extent             # pedestrian-sized
     speed = np.linalg.norm(t[:, :2], axis=1) / dt
     z_max = cfg.max_grade * speed * dt + cfg.z_tolerance
     res = rms_res(r, t)

@@ -122,7 +122,7 @@ def _trim_mask(dist: np.ndarray, owner: np.ndarray, k: int, keep: float) -> np.n
 
 def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.ndarray,
                 iterations: int, max_dist: float, min_dist: float, prune_after: int = 4,
-                workers: int = 1, trim: float = 1.0):
+                workers: int = 1, trim: float = 1.0, planar: np.ndarray | None = None):
     """Point-to-point ICP of all candidates and all their initial hypotheses together.
 
     Args:
@@ -136,6 +136,8 @@ def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.nda
             (lowest gated residual) is refined further.
         trim: after pruning, only this fraction of each candidate's closest correspondences
             is used (trimmed ICP: robust to a few foreign points in a candidate).
+        planar: ``bool (k,)`` candidates fitted with an x-y translation only (no rotation, no
+            vertical motion): the mean of their correspondences' x-y offsets.
     Returns:
         ``R (k, 3, 3)``, ``t (k, 3)``.
     """
@@ -161,6 +163,13 @@ def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.nda
             w *= _trim_mask(dist, g_owner, k, trim)
         tgt = tree.dst[np.minimum(idx, len(tree.dst) - 1)]
         r_new, t_new, sw = _kabsch(xs, tgt, w, g_owner, h * k)
+        if planar is not None and planar.any():
+            pl = np.tile(planar, h)                                  # (H k,)
+            off = np.stack([np.bincount(g_owner, w * (tgt[:, c] - xs[:, c]), h * k)
+                            for c in range(2)], 1) / np.maximum(sw, 1e-12)[:, None]
+            r_new[pl] = np.eye(3)
+            t_new[pl, :2] = off[pl]
+            t_new[pl, 2] = 0.0
         upd = sw >= 3
         r[upd] = r_new[upd]
         t[upd] = t_new[upd]
