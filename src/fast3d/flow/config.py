@@ -200,6 +200,12 @@ class ICPFlowConfig:
     attach_ground: bool = True
     """ground-labelled points inside the x-y footprint of a moving object take its motion
     (wheels and lower body; the road under a vehicle is occluded)."""
+    raised_attach_distance: float = 0.3
+    """m, raised-ground points this close to a moving candidate longer than
+    ``small_extent`` take its motion (a car's lower body at the height of a nearby sidewalk
+    slab); 0 disables."""
+    raised_attach_steps: int = 3
+    """times that attachment grows from the newly attached points."""
     seed: int = 0
     """seed of the random subsampling (deterministic output)."""
 

@@ -32,7 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .clusters import object_candidates
+from scipy.spatial import cKDTree
+
+from .clusters import _group_bounds, object_candidates
 from .config import ICPFlowConfig
 from .prepare import PreparedFrame
 from .register import borrow_neighbour_motion, register, retry
@@ -110,6 +112,35 @@ def _attach_ground(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray,
         gi = gi[cluster[gi] < 0]
         cluster[gi] = c
         moving[gi] = True
+
+
+def _attach_raised(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray,
+                   cfg: ICPFlowConfig) -> None:
+    """Give raised-ground points (kept out of the clustering, not ground) that touch a moving
+    vehicle-sized candidate its motion, growing ``raised_attach_steps`` times by
+    ``raised_attach_distance``: a car's sill and bumpers at the height of a nearby slab were
+    taken for the slab and lie outside the footprint of the car's visible part. Updates
+    ``cluster`` and ``moving`` in place."""
+    if prep.raised is None or cfg.raised_attach_distance <= 0:
+        return
+    free = np.nonzero(prep.raised & (cluster < 0))[0]
+    movers = np.nonzero(moving)[0]
+    if len(free) == 0 or len(movers) == 0:
+        return
+    lab, inv = np.unique(cluster[movers], return_inverse=True)
+    lo, hi = _group_bounds(prep.world[movers, :2], inv.reshape(-1), len(lab))
+    big = lab[(hi - lo).max(1) > cfg.small_extent]          # vehicle-sized movers only
+    seeds = movers[np.isin(cluster[movers], big)]
+    for _ in range(cfg.raised_attach_steps):
+        if len(seeds) == 0 or len(free) == 0:
+            break
+        d, j = cKDTree(prep.world[seeds]).query(prep.world[free],
+                                                 distance_upper_bound=cfg.raised_attach_distance)
+        hit = np.isfinite(d)
+        got = free[hit]
+        cluster[got] = cluster[seeds[j[hit]]]
+        moving[got] = True
+        seeds, free = got, free[~hit]
 
 
 def _cell_keys(xy: np.ndarray, cell: float) -> np.ndarray:
@@ -191,6 +222,7 @@ def rigid_flow(prep_t: PreparedFrame, prep_n: PreparedFrame, dt: float, cfg: ICP
     m[m] = accepted[cluster[m]]
     if cfg.attach_ground and accepted.any():
         _attach_ground(prep_t, cluster, m, accepted)
+        _attach_raised(prep_t, cluster, m, cfg)
     pi = np.nonzero(m)[0]
     ci = cluster[pi]
     p = prep_t.world[pi] - centre[ci]
