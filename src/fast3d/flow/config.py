@@ -140,13 +140,13 @@ class ICPFlowConfig:
     """m, bin of the x-y displacement histogram that initialises each translation."""
     hist_points: int = 64
     """points per frame and cluster drawn to build the displacement histogram."""
-    hist_peaks: int = 2
+    hist_peaks: int = 1
     """histogram peaks tried as initial translations (plus "no motion")."""
-    prune_after: int = 3
+    prune_after: int = 2
     """ICP iterations after which only each candidate's best hypothesis is refined further."""
     icp_points: int = 200
     """at most this many source points per cluster are used to fit (all points get flow)."""
-    icp_iterations: int = 12
+    icp_iterations: int = 10
     """ICP iterations (all clusters are refined together, batched)."""
     icp_trim: float = 1.0
     """fraction of each candidate's closest correspondences used after pruning (trimmed ICP,

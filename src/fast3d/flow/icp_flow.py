@@ -77,8 +77,7 @@ def _fit_subset(rows: np.ndarray, owner: np.ndarray, k: int, cap: int,
     return rows[keep], owner[keep]
 
 
-def _attach_ground(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray,
-                   accepted: np.ndarray) -> None:
+def _attach_ground(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray) -> None:
     """Give ground points (and raised ground) inside the x-y footprint of a moving candidate
     to it.
 
@@ -98,20 +97,30 @@ def _attach_ground(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray,
     gk = _cell_keys(prep.world[ground, :2], cell)
     pos = np.minimum(np.searchsorted(mk, gk), len(mk) - 1)
     ground = ground[mk[pos] == gk]
+    if len(ground) == 0:
+        return
+    # each moving candidate's footprint: the bounds of its points along its principal axes
+    lab, inv = np.unique(cluster[movers], return_inverse=True)
+    inv = inv.reshape(-1)
+    kc = len(lab)
+    cnt = np.bincount(inv, minlength=kc).astype(np.float64)
+    mu = np.stack([np.bincount(inv, base[:, i], kc) for i in range(2)], 1) / cnt[:, None]
+    d = base - mu[inv]
+    cov = np.zeros((kc, 2, 2))                                                  # kc x 2 x 2
+    for i in range(2):
+        for j in range(2):
+            cov[:, i, j] = np.bincount(inv, d[:, i] * d[:, j], kc) / cnt
+    _, vec = np.linalg.eigh(cov)                                                # principal axes
+    uv = np.einsum("mi,mij->mj", d, vec[inv])
+    lo, hi = _group_bounds(uv, inv, kc)
+    # a ground point belongs to the candidate of its nearest moving point, if inside its box
     gxy = prep.world[ground, :2]
-    for c in np.nonzero(accepted)[0]:
-        pts = prep.world[cluster == c, :2]
-        if len(pts) < 3 or len(ground) == 0:
-            continue
-        mu = pts.mean(0)
-        _, vec = np.linalg.eigh(np.cov((pts - mu).T))           # principal x-y axes
-        uv = (pts - mu) @ vec
-        lo, hi = uv.min(0), uv.max(0)
-        q = (gxy - mu) @ vec
-        gi = ground[((q >= lo) & (q <= hi)).all(1)]
-        gi = gi[cluster[gi] < 0]
-        cluster[gi] = c
-        moving[gi] = True
+    _, near = cKDTree(base).query(gxy)
+    c = inv[near]
+    q = np.einsum("mi,mij->mj", gxy - mu[c], vec[c])
+    inside = ((q >= lo[c]) & (q <= hi[c])).all(1) & (cnt[c] >= 3) & (cluster[ground] < 0)
+    cluster[ground[inside]] = lab[c[inside]]
+    moving[ground[inside]] = True
 
 
 def _attach_raised(prep: PreparedFrame, cluster: np.ndarray, moving: np.ndarray,
@@ -221,7 +230,7 @@ def rigid_flow(prep_t: PreparedFrame, prep_n: PreparedFrame, dt: float, cfg: ICP
     m = cluster >= 0
     m[m] = accepted[cluster[m]]
     if cfg.attach_ground and accepted.any():
-        _attach_ground(prep_t, cluster, m, accepted)
+        _attach_ground(prep_t, cluster, m)
         _attach_raised(prep_t, cluster, m, cfg)
     pi = np.nonzero(m)[0]
     ci = cluster[pi]
