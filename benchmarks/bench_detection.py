@@ -35,7 +35,10 @@ from fast3d.detection import (DatasetSamples, TTAConfig, detect_tta, load_config
 from fast3d.evaluation import evaluate_sequences
 from fast3d.geometry import iou_3d
 
-SPLITS = {"train": (8, 25, 100), "val": (3, 20, 200)}  # sequences, frames, seed
+#: sequences, frames, seed. Training sets: many short sequences (48 x 10 frames) rather than few
+#: long ones (8 x 25 until 2026-12-12 13:20): consecutive frames of a sequence are nearly the same
+#: scene, and the held-out sets never share a seed with them.
+SPLITS = {"train": (48, 10, 300), "val": (3, 20, 200)}
 
 
 def simulate(work: Path) -> dict[str, Path]:

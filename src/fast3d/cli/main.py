@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "simulate": "fast3d.cli.simulate",
     "train": "fast3d.cli.train",
     "detect": "fast3d.cli.detect",
+    "calibrate": "fast3d.cli.calibrate",
     "flow": "fast3d.cli.flow",
     "pseudo-label": "fast3d.cli.pseudo_label",
     "evaluate": "fast3d.cli.evaluate",

@@ -8,20 +8,23 @@ and 2-D BEV backbone:
 - ``head="anchor"``: PointPillars/SECOND-style per-class anchors at the source mean sizes
   (:mod:`.anchor_head`);
 
-plus training (:func:`train_detector`), inference (:func:`load_detector`), three-scale test-time
+plus training (:func:`train_detector`), inference (:func:`load_detector`), score calibration on
+labelled source frames (:func:`calibrate_run`, so that Sec. 3.1's 0.8 means what it says), three-scale test-time
 augmentation (:func:`detect_tta`) and the :class:`Detector` interface other detectors stand behind
 (:class:`PrecomputedDetector` for detection files).
 """
 
+from .calibration import CalibrationConfig, ScoreCalibration, fit_calibration, load_calibration
 from .config import (PRESETS, AugmentConfig, DetectorConfig, GridConfig, TrainConfig,
                      load_config, save_config, with_head, with_view)
-from .infer import BuiltinDetector, load_detector
+from .infer import BuiltinDetector, calibrate_run, load_detector
 from .interface import Detector, PrecomputedDetector
 from .samples import DatasetSamples
 from .train import train_detector
 from .tta import TTAConfig, detect_tta
 
-__all__ = ["PRESETS", "AugmentConfig", "DetectorConfig", "GridConfig", "TrainConfig",
+__all__ = ["CalibrationConfig", "ScoreCalibration", "fit_calibration", "load_calibration",
+           "calibrate_run", "PRESETS", "AugmentConfig", "DetectorConfig", "GridConfig", "TrainConfig",
            "load_config", "save_config", "with_head", "with_view", "BuiltinDetector", "load_detector",
            "Detector", "PrecomputedDetector", "DatasetSamples", "train_detector", "TTAConfig",
            "detect_tta", "train_from_folder"]

@@ -3,7 +3,9 @@
 :func:`load_detector` opens a training run folder (checkpoint + resolved config YAML) and returns
 a :class:`BuiltinDetector`, a :class:`~fast3d.detection.interface.Detector` that crops each frame
 to the grid and, in front view, to the detection field of view (+-60 deg, Sec. 4.1), runs the
-network in batches and returns boxes in the sensor frame.
+network in batches and returns boxes in the sensor frame. A run folder with a
+``calibration.json`` (:mod:`.calibration`, fitted on labelled source frames by
+:func:`calibrate_run`) has its scores calibrated, unless ``load_detector(..., calibrated=False)``.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from pathlib import Path
 import torch
 
 from ..records import Boxes, Frame
+from .calibration import (CalibrationConfig, ScoreCalibration, fit_calibration, load_calibration,
+                          save_calibration)
 from .checkpoint import load_checkpoint, read_run_config
 from .config import TrainConfig
 from .model import PillarDetector
@@ -28,12 +32,14 @@ class BuiltinDetector:
         cfg: the run's resolved config.
         batch_size: frames per forward pass.
         fov_deg: detection half-angle in front view (default: the config's ``detect_fov_deg``).
+        calibration: per-class score calibration applied to every output (``None``: raw scores).
     """
 
     def __init__(self, model: PillarDetector, cfg: TrainConfig, batch_size: int = 4,
-                 fov_deg: float | None = None):
+                 fov_deg: float | None = None, calibration: ScoreCalibration | None = None):
         self.model = model.eval()
         self.cfg = cfg
+        self.calibration = calibration
         self.batch_size = batch_size
         self.fov_deg = cfg.detector.grid.detect_fov_deg if fov_deg is None else fov_deg
 
@@ -48,17 +54,44 @@ class BuiltinDetector:
             clouds = [crop_points(frame_points(f, grid), grid, self.fov_deg)
                       for f in frames[i:i + self.batch_size]]
             out.extend(self.model.predict(clouds))
+        if self.calibration is not None:
+            out = [self.calibration.apply_boxes(b) for b in out]
         return out
 
 
-def load_detector(run_dir: str | Path, device: str = "auto", batch_size: int = 4) -> BuiltinDetector:
-    """The built-in detector trained into ``run_dir`` (``config.yaml`` + ``checkpoint.pt``)."""
+def load_detector(run_dir: str | Path, device: str = "auto", batch_size: int = 4,
+                  calibrated: bool = True) -> BuiltinDetector:
+    """The built-in detector trained into ``run_dir`` (``config.yaml`` + ``checkpoint.pt``), with
+    the run's score calibration (``calibration.json``) applied when present and ``calibrated``."""
     dev = resolve_device(device)
     cfg = read_run_config(run_dir)
     state = load_checkpoint(run_dir, map_location=dev)
     model = PillarDetector(cfg.detector)
     model.load_state_dict(state["model"])
-    return BuiltinDetector(model.to(dev).fuse_for_inference(), cfg, batch_size=batch_size)
+    cal = load_calibration(run_dir) if calibrated else None
+    return BuiltinDetector(model.to(dev).fuse_for_inference(), cfg, batch_size=batch_size,
+                           calibration=cal)
+
+
+def calibrate_run(run_dir: str | Path, samples, cfg: CalibrationConfig | None = None,
+                  device: str = "auto", batch_size: int = 4) -> ScoreCalibration:
+    """Fit the score calibration of the model in ``run_dir`` on labelled ``samples`` (``(Frame,
+    Boxes)`` pairs of held-out *source* data, sensor frame) and save it as
+    ``<run>/calibration.json``; later :func:`load_detector` calls apply it."""
+    det = load_detector(run_dir, device=device, batch_size=batch_size, calibrated=False)
+    frames, gt = [], []
+    for f, b in samples:
+        frames.append(f)
+        gt.append(b)
+    if not frames:
+        from ..errors import ConfigError
+        raise ConfigError(f"{run_dir}: no labelled frames to calibrate on")
+    pred = []
+    for i in range(0, len(frames), batch_size):
+        pred.extend(det.detect(frames[i:i + batch_size]))
+    cal = fit_calibration(pred, gt, cfg)
+    save_calibration(cal, run_dir)
+    return cal
 
 
 def detect_sequence(detector, frames_iter, tta=None, batch_size: int = 4) -> list[Boxes]:

@@ -42,6 +42,10 @@ class SimulationConfig:
     """held-out target sequences for testing (count; the paper: 20 WOD val, Sec. 4.1)"""
     frames: int = 20
     """frames per sequence (count, 10 Hz)"""
+    source_frames: int | None = None
+    """frames per *source* sequence (count, 10 Hz); ``None``: ``frames``. The source model needs
+    varied scenes more than long ones (consecutive frames are nearly the same scene), the
+    target sequences need length for tracking (Sec. 3.2)"""
     seed: int = 0
     """seed of the simulation (each split adds its own offset)"""
 
@@ -134,6 +138,11 @@ class RunConfig:
     """train SN: source labels resized to target mean sizes (weakly supervised, Sec. 4.1)"""
     pseudo_label_threshold: float = 0.8
     """confidence a detection needs to start the pseudo-label pipeline (0.8, Sec. 3.1)"""
+    calibrate: bool = True
+    """calibrate the source model's scores on the labelled source validation split before the
+    0.8 threshold is applied (:mod:`fast3d.detection.calibration`: the built-in center head's raw
+    heatmap scores put correct boxes near 0.6, so 0.8 kept almost nothing); re-trained models keep
+    the source model's calibration. Needs ``source_val_sequences >= 1``."""
     eval_fov_deg: float = 45.0
     """half-angle of the evaluated front view, degrees (Sec. 4.1)"""
     bev_frames: int = 1

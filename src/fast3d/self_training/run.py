@@ -5,6 +5,7 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
     data/<split>                      simulate source train/val, target train/val
     flow/<estimator>                  scene flow of the target training sequences (shared)
     <head>/so/train, so/eval          source-only model, scored on target val (lower bound)
+    <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
     <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, Adam 3e-4)
@@ -101,11 +102,15 @@ class Run:
                 continue
             preset = sim.source_preset if name.startswith("source") else sim.target_preset
 
-            def work(d: Path, name=name, preset=preset, k=k):
-                path = _simulate(preset, d / "dataset", counts[name], sim.frames,
+            frames = sim.frames
+            if name.startswith("source") and sim.source_frames is not None:
+                frames = sim.source_frames
+
+            def work(d: Path, name=name, preset=preset, k=k, frames=frames):
+                path = _simulate(preset, d / "dataset", counts[name], frames,
                                  sim.seed * 100 + k, self.progress)
                 return {"path": str(path.relative_to(self.out)), "sequences": counts[name],
-                        "frames": sim.frames, "preset": preset}
+                        "frames": frames, "preset": preset}
             self.store.run(f"data/{name}", work)
 
     def samples(self, split: str, labels=None):
@@ -254,6 +259,8 @@ class Run:
         cfg = self.train_cfg(head)
         samples, n = self.samples("source_train")
         so = self.train_stage(f"{head}/so/train", samples, n, cfg)
+        if self.cfg.calibrate and self.cfg.simulation.source_val_sequences:
+            self.calibrate_stage(f"{head}/so/calibrate", so)
         methods: dict = {"SO": {"metrics": self.eval_stage(f"{head}/so/eval", so)}}
         out = {"methods": methods, "source_val": None}
         if self.cfg.simulation.source_val_sequences:
@@ -269,6 +276,18 @@ class Run:
         if self.cfg.statistical_normalization:
             methods["SN"] = self.statistical_normalization(head)
         return out
+
+    def calibrate_stage(self, name: str, model: Path) -> dict:
+        """Fit the source model's score calibration on the labelled source validation split
+        (:mod:`fast3d.detection.calibration`); later detections of the model use it."""
+        from ..detection import calibrate_run
+
+        def work(d: Path):
+            samples, _ = self.samples("source_val")
+            cal = calibrate_run(model, samples, device=self.cfg.device)
+            return {"params": {k: list(v) for k, v in cal.params.items()},
+                    "counts": {k: list(v) for k, v in cal.counts.items()}}
+        return self.store.run(name, work)
 
     def _source_val(self, head: str, model: Path) -> dict:
         from ..detection import load_detector

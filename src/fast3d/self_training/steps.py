@@ -165,8 +165,17 @@ def train(samples: Iterator[tuple[Frame, Boxes]], num_samples: int, cfg, out_dir
             kw[name] = init_from
         else:
             _seed_checkpoint(Path(init_from), cfg, num_samples, Path(out_dir), device)
-    return Path(train_detector(samples, cfg, out_dir, device=device, resume=True,
-                               progress=progress, **kw))
+    out = Path(train_detector(samples, cfg, out_dir, device=device, resume=True,
+                              progress=progress, **kw))
+    if init_from is not None:
+        # the re-trained model keeps its source model's score calibration: it was fitted on
+        # labelled source frames, and neither target labels nor source data may be used now
+        from ..detection.calibration import FILE
+        src = Path(init_from) / FILE
+        if src.is_file() and not (out / FILE).is_file():
+            from ..artifacts import atomic_write_bytes
+            atomic_write_bytes(out / FILE, src.read_bytes())
+    return out
 
 
 def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int):
