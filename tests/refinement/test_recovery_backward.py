@@ -97,3 +97,77 @@ def test_refine_stages_on_a_scene():
     gw = _gt_world(frames)
     iou = np.diag(iou_bev(stages["completed"].boxes, gw[stages["completed"].frame_index]))
     assert iou.min() > 0.9
+
+
+# ---- departures from the paper for precision (RefinementConfig docs): motion check, tails, anchor
+
+def test_observed_velocity_is_the_slope_of_the_first_or_last_detections(make_tracks):
+    from fast3d.refinement.backward import observed_velocity
+    rows = [{"track": 1, "frame": f, "box": [2.0 * f if f < 10 else 20.0, 0, 0, 4, 2, 1.5, 0]}
+            for f in range(15)]
+    rows += [{"track": 2, "frame": f, "det": f in (3, 4)} for f in range(3, 6)]
+    ts = make_tracks(rows)
+    times = np.arange(20) * 0.1
+    v, known = observed_velocity(ts, times, window=0.5, min_span=0.3)
+    np.testing.assert_allclose(v[0], [20.0, 0, 0])  # 2 m per 0.1 s over frames 0-5
+    assert known.tolist() == [True, False]  # track 2: detections span 0.1 s only
+    v, known = observed_velocity(ts, times, window=0.5, min_span=0.3, at_end=True)
+    np.testing.assert_allclose(v[0], [0.0, 0, 0], atol=1e-9)  # parked from frame 10 on
+
+
+def test_backward_motion_check_stops_on_a_static_structure(make_tracks):
+    """A track whose detections move at 1.5 m/s starts on a static object's points (flow 0):
+    the paper's gates (1.5 m/s change allowed) and point test let it grow backwards over the
+    structure; the motion check does not."""
+    frames, flows = line_scene(16, velocity=(0.0, 0.0))  # the "structure": a static object
+    gw = _gt_world(frames)
+    rows = []
+    for f in range(10, 16):
+        b = gw[f].copy()
+        b[0] += 0.15 * (f - 10)  # detections walk away at 1.5 m/s
+        rows.append({"track": 3, "frame": f, "box": b, "vel": [1.5, 0, 0]})
+    ts = make_tracks(rows, num_frames=16)
+    paper = backward_complete(ts, frames, flows, RefinementConfig(backward_motion_check=False))
+    assert paper.frame_index.min() == 0
+    assert backward_complete(ts, frames, flows).frame_index.min() == 10
+
+
+def test_recovered_tails_cut_where_motion_disagrees(make_tracks):
+    from fast3d.refinement.recovery import trim_recovered_tails
+    rows = [{"track": 1, "frame": f, "box": [0.5 * f, 0, 0, 4, 2, 1.5, 0], "vel": [5.0, 0, 0],
+             "det": f <= 5} for f in range(8)]
+    rows += [{"track": 1, "frame": f, "box": [3.5, 0, 0, 4, 2, 1.5, 0], "det": False}
+             for f in range(8, 12)]  # stopped (flow 0) where the object went on
+    ts = make_tracks(rows)
+    times = np.arange(20) * 0.1
+    frames_kept = lambda mode: trim_recovered_tails(  # noqa: E731
+        ts, times, RefinementConfig(recovery_tail=mode)).frame_index.tolist()
+    assert frames_kept("keep") == list(range(12))
+    assert frames_kept("cut") == list(range(6))
+    assert frames_kept("motion") == list(range(8))
+
+
+def test_recovered_track_reanchored_on_its_detections(make_tracks):
+    """First detection 0.3 m off, the others exact: the tracker's states keep the offset, the
+    re-anchored boxes keep a third of it (mean offset over the three detections)."""
+    frames, flows = line_scene(12, velocity=(6.0, 0.0))
+    gw = _gt_world(frames)
+    ts = _removed_track(frames, [0, 5, 10], make_tracks, offset=0.3)  # states 0.3 m off
+    det = gw[np.arange(11)].copy()
+    det[0, 1] += 0.3
+    ts = ts.with_rows(det_boxes=det)
+    old, _, _ = recover_tracks(ts, frames, flows, RefinementConfig(recovery_anchor="tracker"))
+    np.testing.assert_allclose(old.boxes[:, 1] - gw[:11, 1], 0.3)
+    new, _, _ = recover_tracks(ts, frames, flows)
+    np.testing.assert_allclose(new.boxes[:, 1] - gw[:11, 1], 0.1, atol=1e-4)
+    np.testing.assert_allclose(new.boxes[:, 3:], old.boxes[:, 3:])  # size, heading untouched
+
+
+def test_new_fields_validated():
+    import pytest
+    from fast3d.errors import ConfigError
+    for bad in (dict(recovery_tail="drop"), dict(recovery_anchor="best"),
+                dict(recovery_anchor_detections=0), dict(backward_motion_window=0.0),
+                dict(backward_motion_tolerance=-1.0)):
+        with pytest.raises(ConfigError):
+            RefinementConfig(**bad)

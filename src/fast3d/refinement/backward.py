@@ -9,7 +9,12 @@ track's first box we step back in time with the scene flow reversed:
 - we continue while the flow stays consistent (the tracker's velocity and direction gates,
   Sec. 3.2, step to step and, by default, against the track's own velocity at its first box, so
   that a slow drift onto a static structure cannot pass gate by gate), the predicted box holds points in its upper 70 % (so ground points do not count),
-  it stays in the field of view, and (not in the paper) it does not run into another track's box.
+  it stays in the field of view, and (not in the paper) it does not run into another track's box;
+- (not in the paper, ``RefinementConfig.backward_motion_check``) the mean flow of the box's points
+  agrees with the velocity the track's own first detections show (their least-squares slope over
+  the first second): a pedestrian walking along a wall has a box full of the wall's points, whose
+  flow (~0 m/s) passes the gates step by step and the point test forever, while its detections
+  move at walking speed.
 
 All tracks step back together, one frame at a time, from the end of the sequence to its start.
 """
@@ -37,14 +42,58 @@ def _blocked(cand: np.ndarray, cand_ids: np.ndarray, others: np.ndarray, other_i
     return (iou > thr).any(axis=1)
 
 
+def observed_velocity(tracks: TrackSet, times: np.ndarray, window: float, min_span: float,
+                      at_end: bool = False):
+    """The velocity the detections show at the start (or, with ``at_end``, the end) of each
+    track: the least-squares slope of the detection centres (``det_boxes``) against time over
+    the detections within ``window`` seconds of the track's first (last) detection.
+
+    Returns:
+        ``velocity (T, 3)`` m/s (world frame) and ``known (T,)``: at least two detections
+        spanning ``min_span`` seconds or more.
+    """
+    n = tracks.num_tracks
+    det = np.flatnonzero(tracks.is_detection)
+    t_row = times[tracks.frame_index[det]]  # (D,)
+    if at_end:
+        t_row = -t_row  # time backwards from the end; the slope's sign is fixed below
+    g = tracks.row_track[det]
+    t0 = np.full(n, np.inf)
+    np.minimum.at(t0, g, t_row)
+    use = t_row - t0[g] <= window
+    det, t_row, g = det[use], t_row[use], g[use]
+    cnt = np.bincount(g, minlength=n).astype(float)
+    span = np.zeros(n)
+    np.maximum.at(span, g, t_row - t0[g])
+    known = (cnt >= 2) & (span >= min_span)
+    c = np.maximum(cnt, 1)
+    tm = np.bincount(g, weights=t_row, minlength=n) / c  # (T,)
+    dt = t_row - tm[g]
+    sxx = np.bincount(g, weights=dt * dt, minlength=n)
+    xyz = tracks.det_boxes[det, :3]
+    xm = np.stack([np.bincount(g, weights=xyz[:, d], minlength=n) for d in range(3)], 1) / c[:, None]
+    sxy = np.stack([np.bincount(g, weights=dt * (xyz[:, d] - xm[g, d]), minlength=n)
+                    for d in range(3)], 1)  # (T, 3)
+    vel = np.where(known[:, None], sxy / np.where(sxx > 0, sxx, 1.0)[:, None], 0.0)
+    return (-vel if at_end else vel), known
+
+
 def backward_complete(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
                       cfg: RefinementConfig = RefinementConfig()) -> TrackSet:
     """Extend every track backwards in time. Returns the tracks with the new rows added
     (``origin = 2``, ``is_detection = False``)."""
+    from .refine import frame_times
+
     m = cfg.motion
     n = tracks.num_tracks
     if n == 0 or len(frames) < 2:
         return tracks
+    if cfg.backward_motion_check:  # the motion the track's own detections show
+        obs_vel, obs_known = observed_velocity(tracks, frame_times(frames, m.default_dt),
+                                               cfg.backward_motion_window,
+                                               cfg.backward_motion_min_span)
+        obs_tol = (cfg.backward_motion_tolerance
+                   + cfg.backward_motion_rel_tolerance * np.linalg.norm(obs_vel[:, :2], axis=1))
     t = tracks.row_track
     first = _first_rows(t, np.arange(len(tracks)), n)
     second = np.where((first + 1 < len(tracks)) & (t[np.minimum(first + 1, len(tracks) - 1)] ==
@@ -103,6 +152,9 @@ def backward_complete(tracks: TrackSet, frames: list[Frame], flows: list[Flow | 
                            cfg.backward_stop_iou)
         ok = ((accepted | (~has & (not cfg.backward_gate_reference))) & (n_upper >= cfg.backward_min_points) & ~blocked
               & in_fov(bs, m.fov_deg, m.max_range))
+        if cfg.backward_motion_check:  # the box's points must move as the track's detections do
+            dv = np.linalg.norm(v[:, :2] - obs_vel[act, :2], axis=1)
+            ok &= ~obs_known[act] | (dv <= obs_tol[act])
         alive[act[~ok]] = False
         a = act[ok]
         cur[a], vel[a] = pred[ok], v[ok]

@@ -7,6 +7,7 @@ the paper leaves open are marked "(not in the paper)".
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from ..errors import ConfigError
 from ..tracking.config import TrackerConfig
@@ -55,6 +56,27 @@ class RefinementConfig:
     recovery_match_fraction: float = 1.0
     """Fraction of the track's later detections the propagated box must reach with
     :attr:`recovery_iou` (not in the paper, which says "the other detections": all of them)."""
+    recovery_tail: Literal["keep", "motion", "cut"] = "motion"
+    """What a recovered track keeps after its last detection, a span the flow-consistency test
+    never checked: ``"keep"`` all (the paper), ``"motion"`` the rows up to the first whose flow
+    velocity disagrees with the velocity of the track's last detections (the tolerances of
+    :attr:`backward_motion_check`) or whose box holds no object point, ``"cut"`` none (not in
+    the paper; see :func:`fast3d.refinement.recovery.trim_recovered_tails`: on simulated tuning
+    sequences the recovered pedestrian boxes that missed were mostly 10-54-frame tails that
+    stayed behind or slid along a structure)."""
+    recovery_anchor: Literal["tracker", "detections"] = "detections"
+    """Where a recovered track's boxes are placed: ``"tracker"`` the tracker's states (the
+    paper), ``"detections"`` the first detection's flow-propagated trajectory (the one the
+    recovery test checked) shifted by its mean offset from the track's detections (not in the
+    paper: a recovered track has few detections, and the tracker's states up to the second one
+    carry all of the first one's error; on the simulated benchmark recovered pedestrian tracks
+    whose first detection was 0.3 m off missed IoU 0.5 for tens of frames). Tuned on seeds
+    11-14: the worst pedestrian precision change of recovery went from -4.9 to -1.0 points, and
+    vehicles' from -2.6 to -0.8."""
+    recovery_anchor_detections: int | None = None
+    """Only the track's this many detections with the most points give the offset (the size
+    correction's reliability order, Sec. 3.3); ``None``: all of them (not in the paper; on tuning
+    seeds 11-14 all beat 3 and 1, as the detections' own jitter averages out)."""
     recovery_iou_type: str = "bev"
     """IoU kind of the recovery test, ``"bev"`` or ``"3d"`` (not in the paper; BEV as for
     association)."""
@@ -72,6 +94,27 @@ class RefinementConfig:
     stop where no flow estimate exists (not in the paper, whose gates compare consecutive
     estimates: on the simulated benchmark a walking pedestrian's box slowed step by step onto a
     static structure and was extended over 90 wrong frames)."""
+    backward_motion_check: bool = True
+    """Also require the mean flow of the predicted box's points to agree with the velocity the
+    track's own first detections show (:func:`fast3d.refinement.backward.observed_velocity`),
+    within :attr:`backward_motion_tolerance` + :attr:`backward_motion_rel_tolerance` x that
+    speed (not in the paper, whose tests only look at the flow and at points being there: a
+    pedestrian walking along a static structure has a box holding mostly the structure's points,
+    a mean flow of ~0-0.7 m/s that passes the gates, and was completed over 37-94 frames where it
+    was elsewhere on the simulated benchmark). Tracks whose detections do not span
+    :attr:`backward_motion_min_span` keep the paper's rule."""
+    backward_motion_window: float = 1.0
+    """Seconds: detections within this time of a track's first detection give its observed
+    velocity (not in the paper)."""
+    backward_motion_min_span: float = 0.5
+    """Seconds: the observed velocity needs detections spanning at least this (not in the paper;
+    centre jitter of ~0.1 m makes shorter spans too noisy)."""
+    backward_motion_tolerance: float = 0.5
+    """m/s, absolute part of the allowed BEV difference between the box's flow velocity and the
+    observed velocity (not in the paper)."""
+    backward_motion_rel_tolerance: float = 0.3
+    """Fraction of the observed speed added to :attr:`backward_motion_tolerance` (not in the
+    paper; flow and detection errors grow with speed)."""
     backward_max_flow_m: float = 5.0
     """Metres; points farther than this from the boxes (BEV) cannot flow into them within one
     frame and are skipped (a speed-up only: 50 m/s at 10 Hz)."""
@@ -95,10 +138,18 @@ class RefinementConfig:
                   ("recovery_iou", 0 < self.recovery_iou <= 1),
                   ("recovery_match_fraction", 0 < self.recovery_match_fraction <= 1),
                   ("recovery_iou_type", self.recovery_iou_type in ("bev", "3d")),
+                  ("recovery_tail", self.recovery_tail in ("keep", "motion", "cut")),
+                  ("recovery_anchor", self.recovery_anchor in ("tracker", "detections")),
+                  ("recovery_anchor_detections", self.recovery_anchor_detections is None
+                   or self.recovery_anchor_detections >= 1),
                   ("backward_upper_fraction", 0 < self.backward_upper_fraction <= 1),
                   ("backward_min_points", self.backward_min_points >= 1),
                   ("backward_stop_iou", 0 <= self.backward_stop_iou <= 1),
-                  ("backward_max_flow_m", self.backward_max_flow_m > 0)]
+                  ("backward_max_flow_m", self.backward_max_flow_m > 0),
+                  ("backward_motion_window", self.backward_motion_window > 0),
+                  ("backward_motion_min_span", self.backward_motion_min_span > 0),
+                  ("backward_motion_tolerance", self.backward_motion_tolerance >= 0),
+                  ("backward_motion_rel_tolerance", self.backward_motion_rel_tolerance >= 0)]
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"RefinementConfig.{name} has an invalid value {getattr(self, name)!r}")

@@ -8,6 +8,10 @@ Filtering can remove true tracks that have few detections. A removed track is *r
   detections with IoU >= 0.3.
 
 All candidate tracks are propagated together, one points-in-boxes call per frame.
+
+Not in the paper (``RefinementConfig.recovery_tail``): the rows of a recovered track after its
+last detection, which the test never checked, are cut where their flow stops agreeing with the
+track's observed motion (:func:`trim_recovered_tails`).
 """
 
 from __future__ import annotations
@@ -67,6 +71,36 @@ def propagate_by_flow(frames: list[Frame], flows: list[Flow | None], start_boxes
     return out
 
 
+def _reanchor(tracks: TrackSet, keep: np.ndarray, prop: np.ndarray, pos: np.ndarray,
+              k: int | None) -> TrackSet:
+    """Boxes of the ``keep (T,)`` tracks re-placed on their flow-propagated trajectory
+    ``prop (C, F, 7)`` (candidate ``pos[track]``), shifted by the mean offset from it of their
+    detections (the ``k`` with the most points; ``None``: all); rows after the trajectory keep
+    the last shift. Sizes and headings are left to the correction step."""
+    from .correction import top_k_detection_rows
+
+    t = tracks.row_track
+    rows = np.flatnonzero(keep[t])  # (R',) sorted by (track, frame)
+    pb = prop[pos[t[rows]], tracks.frame_index[rows], :3]  # (R', 3), NaN outside the span
+    inside = ~np.isnan(pb[:, 0])
+    use = tracks.is_detection if k is None else top_k_detection_rows(tracks, k)
+    anchor = use[rows] & inside
+    w = anchor.astype(float)
+    res = tracks.det_boxes[rows, :3] - np.where(inside[:, None], pb, 0.0)  # (R', 3)
+    tw = np.bincount(t[rows], weights=w, minlength=tracks.num_tracks)
+    off = np.stack([np.bincount(t[rows], weights=w * res[:, d], minlength=tracks.num_tracks)
+                    for d in range(3)], 1) / np.maximum(tw, 1e-12)[:, None]  # (T, 3)
+    shift = np.where(inside[:, None], pb + off[t[rows]] - tracks.boxes[rows, :3], np.nan)
+    # rows after the propagated span (the tail) keep the track's last shift
+    idx = np.where(inside, np.arange(rows.size), -1)
+    idx = np.maximum.accumulate(idx)  # last inside row so far (same track: spans start at row 0)
+    shift = np.where(inside[:, None], shift, shift[np.maximum(idx, 0)])
+    shift = np.nan_to_num(shift)
+    boxes = tracks.boxes.copy()
+    boxes[rows, :3] += shift
+    return tracks.with_rows(boxes=boxes)
+
+
 def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | None],
                    cfg: RefinementConfig = RefinementConfig()):
     """Select the removed tracks that are flow-consistent with their detections.
@@ -107,5 +141,54 @@ def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | No
         total = np.bincount(t[lr], minlength=n)
         score[ci] = reached[ci] / np.maximum(total[ci], 1)
     keep = cand & (np.nan_to_num(score, nan=0.0) >= cfg.recovery_match_fraction)
+    if cfg.recovery_anchor == "detections" and keep.any():
+        removed = _reanchor(removed, keep, prop, pos, cfg.recovery_anchor_detections)
     rec = removed.select_tracks(keep)
     return rec.with_rows(origin=np.ones(len(rec), np.int8)), cand, score
+
+
+def _detection_bounds(tracks: TrackSet):
+    t, n = tracks.row_track, tracks.num_tracks
+    det = tracks.is_detection
+    lo = np.full(n, np.iinfo(np.int64).max)
+    hi = np.full(n, -1)
+    np.minimum.at(lo, t[det], tracks.frame_index[det])
+    np.maximum.at(hi, t[det], tracks.frame_index[det])
+    return lo, hi
+
+
+def trim_recovered_tails(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig) -> TrackSet:
+    """Apply :attr:`RefinementConfig.recovery_tail` to recovered tracks: the rows after a
+    track's last detection, which the flow-consistency test never checked.
+
+    - ``"keep"``: the paper, the whole track is recovered;
+    - ``"cut"``: only the verified span, first to last detection;
+    - ``"motion"``: the tail up to (excluding) its first row whose flow velocity disagrees with
+      the velocity the track's last detections show (the test of backward completion's
+      ``backward_motion_check``, same tolerances), or that holds no object point.
+
+    Not in the paper. On simulated tuning sequences (seeds 11-14) the recovered pedestrian boxes
+    that missed were mostly such tails: tracks kept alive 10-54 frames after their last
+    detection (slow tracks live while in view, Sec. 3.2) stayed where the pedestrian had left or
+    slid along a structure, with the structure's (static) points in the box.
+    """
+    if len(tracks) == 0 or cfg.recovery_tail == "keep":
+        return tracks
+    from .backward import observed_velocity
+
+    t = tracks.row_track
+    _, hi = _detection_bounds(tracks)
+    tail = tracks.frame_index > hi[t]
+    if cfg.recovery_tail == "cut":
+        bad = tail
+    else:
+        u, known = observed_velocity(tracks, times, cfg.backward_motion_window,
+                                     cfg.backward_motion_min_span, at_end=True)
+        tol = cfg.backward_motion_tolerance + cfg.backward_motion_rel_tolerance * np.linalg.norm(
+            u[:, :2], axis=1)
+        dv = np.linalg.norm(tracks.velocity[:, :2] - u[t, :2], axis=1)  # (R,)
+        bad = tail & ((known[t] & (dv > tol[t])) | (tracks.object_point_counts() == 0))
+    first_bad = np.full(tracks.num_tracks, np.iinfo(np.int64).max)
+    np.minimum.at(first_bad, t[bad], tracks.frame_index[bad])
+    keep = tracks.frame_index < first_bad[t]
+    return tracks if keep.all() else tracks.rows(keep)

@@ -7,8 +7,11 @@
 ``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points
 ``corrected``   top-3 mean size everywhere; mean position and heading for static vehicles;
                 empty tails after the last detection trimmed (not in the paper)
-``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected)
-``completed``   ``recovered`` extended backwards in time with reversed flow
+``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
+                not in the paper: re-anchored on their detections, tails cut where their
+                flow stops agreeing with their detections' motion)
+``completed``   ``recovered`` extended backwards in time with reversed flow (not in the
+                paper: while the box's flow agrees with the track's detected motion)
 ==============  ===========================================================================
 """
 
@@ -24,7 +27,7 @@ from .backward import backward_complete
 from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
-from .recovery import recover_tracks
+from .recovery import recover_tracks, trim_recovered_tails
 
 #: the stages :func:`refine` returns, in order
 STAGES: tuple[str, ...] = ("tracked", "filtered", "corrected", "recovered", "completed")
@@ -56,6 +59,7 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     filtered, removed = filter_tracks(tracks, cfg)
     corrected, _ = correct_tracks(filtered, times, cfg)
     rec, _, _ = recover_tracks(removed, frames, flows, cfg)
+    rec = trim_recovered_tails(rec, times, cfg)
     rec, _ = correct_tracks(rec, times, cfg)
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
