@@ -84,13 +84,28 @@ def model_detections(run_dir: str, frames, name: str, cache: Path | None):
     return _cached(cache, f"dets_{Path(run_dir).name}_{name}", make)
 
 
-def evaluate(seqs, dets_per_seq, cfg=PseudoLabelConfig(), baseline: bool = False
-             ) -> tuple[dict, float, int]:
+#: the refinement rules before 2026-12-12 (the paper's recovery and backward completion tests,
+#: without the motion check, re-anchoring and tail cut added for small-object precision)
+BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor="tracker")
+BEFORE_STAGES = ("recovered (before)", "completed (before)")
+
+
+def _before(frames, flows, dets):
+    from dataclasses import replace
+    cfg = PseudoLabelConfig()
+    cfg = replace(cfg, refinement=replace(cfg.refinement, **BEFORE))
+    out = generate_pseudo_labels(frames, dets, flows, cfg)
+    return {BEFORE_STAGES[0]: out["recovered"], BEFORE_STAGES[1]: out["completed"]}
+
+
+def evaluate(seqs, dets_per_seq, cfg=PseudoLabelConfig(), baseline: bool = False,
+             before: bool = False) -> tuple[dict, float, int]:
     """Quality of every stage over all sequences, plus pipeline seconds and frames. With
     ``baseline``, also the AB3DMOT-style Kalman tracker (hand-crafted constant-velocity motion,
     :mod:`fast3d.baselines`) on the same thresholded detections, alone and followed by the same
-    refinement (its recovery and backward completion still use flow)."""
-    names = STAGES + (BASELINE_STAGES if baseline else ())
+    refinement (its recovery and backward completion still use flow). With ``before``, also the
+    recovered / completed stages under the :data:`BEFORE` rules."""
+    names = STAGES + (BASELINE_STAGES if baseline else ()) + (BEFORE_STAGES if before else ())
     per_stage = {s: [] for s in names}
     gts, secs, nfr = [], 0.0, 0
     for (frames, flows), dets in zip(seqs, dets_per_seq):
@@ -101,11 +116,14 @@ def evaluate(seqs, dets_per_seq, cfg=PseudoLabelConfig(), baseline: bool = False
         nfr += len(frames)
         if baseline:
             out.update(_kalman(frames, flows, out["thresholded"], cfg))
+        if before:
+            out.update(_before(frames, flows, dets))
         for s in names:
             per_stage[s] += out[s]
         gts += [f.boxes for f in frames]
     q = {s: quality(per_stage[s], gts) for s in names}
-    q["loose"] = {s: quality(per_stage[s], gts, LOOSE) for s in STAGES}
+    q["loose"] = {s: quality(per_stage[s], gts, LOOSE)
+                  for s in STAGES + (BEFORE_STAGES if before else ())}
     return q, secs, nfr
 
 
@@ -149,7 +167,7 @@ def speed(seqs, dets_per_seq, cfg=PseudoLabelConfig()) -> tuple[float, float]:
 
 
 def table(q: dict, title: str) -> str:
-    names = [s for s in STAGES + BASELINE_STAGES if s in q]
+    names = [s for s in STAGES + BASELINE_STAGES + BEFORE_STAGES if s in q]
     lines = [f"### {title}", "", "| stage | " + " | ".join(f"{c} P / R / AP" for c in CLASS_NAMES) + " |",
              "|---|" + "---|" * len(CLASS_NAMES)]
     for s in names:
@@ -175,10 +193,14 @@ def goals(q: dict) -> str:
         dp = pct(f["precision"]) - pct(t["precision"])
         ok = dr >= 20 and dp >= 0
         drops = []
+        rules = [("", ("recovered", "completed"))]
+        if BEFORE_STAGES[0] in q:
+            rules.append((" (before)", BEFORE_STAGES))
         for name, qq in (("strict", q), ("loose", q["loose"])):
-            p = {s: pct(qq[s][c]["all"]["precision"]) for s in ("corrected", "recovered", "completed")}
-            drops.append(f"{name} IoU: recovery {p['recovered'] - p['corrected']:+.1f}, backward "
-                         f"{p['completed'] - p['recovered']:+.1f}")
+            for tag, (rs, cs) in rules:
+                p = {s: pct(qq[s][c]["all"]["precision"]) for s in ("corrected", rs, cs)}
+                drops.append(f"{name} IoU{tag}: recovery {p[rs] - p['corrected']:+.1f}, backward "
+                             f"{p[cs] - p[rs]:+.1f}")
         out.append(f"- {c}: recall {pct(t['recall']):.1f} -> {pct(f['recall']):.1f} ({dr:+.1f} pts), "
                    f"precision {pct(t['precision']):.1f} -> {pct(f['precision']):.1f} ({dp:+.1f}): "
                    f"goal {'MET' if ok else 'MISSED'}. Precision change ({'; '.join(drops)}; "
@@ -200,8 +222,11 @@ def main() -> None:
                     "detections replace the noisy ground truth)")
     ap.add_argument("--baseline", action="store_true",
                     help="also the AB3DMOT-style Kalman tracker (fast3d.baselines)")
+    ap.add_argument("--before", action="store_true",
+                    help="also the recovered / completed stages under the rules before 2026-12-12")
     ap.add_argument("--cache", type=Path, default=None, help="cache simulated data and ICP flow")
     args = ap.parse_args()
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
     seqs = simulated(args.preset, args.sequences, args.frames, args.seed, args.cache)
@@ -216,7 +241,7 @@ def main() -> None:
                                       args.cache) for i, (fr, _) in enumerate(use)] if args.model
                     else [noisy_detections([f.boxes for f in fr], NOISE, seed=100 * ns + i)
                           for i, (fr, _) in enumerate(use)])
-            q, secs, nfr = evaluate(use, dets, baseline=args.baseline)
+            q, secs, nfr = evaluate(use, dets, baseline=args.baseline, before=args.before)
             src = f"detector {args.model}" if args.model else f"noise seed {ns}"
             title = (f"{args.preset}: {len(use)} sequences x {args.frames} frames, {flow} flow, "
                      f"{src} (P / R / AP %, 3-D IoU 0.7 / 0.5 / 0.5, 0-75 m, +-60 deg)")
@@ -231,6 +256,8 @@ def main() -> None:
                       flush=True)
     if args.kitti:
         kitti(args, NOISE)
+    print(f"total: {time.perf_counter() - t_wall:.0f} s wall clock, {time.process_time() - t_cpu:.0f} s "
+          f"CPU; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
 
 
 def kitti(args, noise: NoiseConfig) -> None:
@@ -243,20 +270,8 @@ def kitti(args, noise: NoiseConfig) -> None:
     seq = ds.sequence(ds.sequence_ids()[0])
     frames = [seq.frame(i) for i in range(len(seq))]
     flows = icp_flows(frames, "kitti_0000", args.cache)
-    cfg = PseudoLabelConfig()
-    agg = []
-    for s in range(10):
-        dets = noisy_detections([f.boxes for f in frames], noise, seed=s)
-        agg.append((frames, flows, dets))
-    per_stage = {st: [] for st in STAGES}
-    gts = []
-    for frames_, flows_, dets in agg:
-        out = generate_pseudo_labels(frames_, dets, flows_, cfg)
-        for st in STAGES:
-            per_stage[st] += out[st]
-        gts += [f.boxes for f in frames_]
-    q = {st: quality(per_stage[st], gts) for st in STAGES}
-    q["loose"] = {st: quality(per_stage[st], gts, LOOSE) for st in STAGES}
+    dets = [noisy_detections([f.boxes for f in frames], noise, seed=s) for s in range(10)]
+    q, _, _ = evaluate([(frames, flows)] * 10, dets, before=args.before)
     print(table(q, f"KITTI tracking 0000 (real, {len(frames)} frames), ICP flow, GT -> noisy "
                    "detections, 10 noise draws pooled"))
     print(goals(q))
