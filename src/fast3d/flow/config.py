@@ -163,6 +163,11 @@ class ICPFlowConfig:
     """fraction by which the transform must lower the RMS residual (capped at ``icp_max_dist``)
     of the identity (no motion), else the cluster is static (walls and poles slide under ICP
     without a real gain)."""
+    motion_model: Literal["planar", "rigid"] = "planar"
+    """ICP's motion model: ``rigid``: full 3-D rotation and translation (ICP-Flow);
+    ``planar``: yaw and x-y translation only (road users move on the ground; with a full
+    3-D fit the scan lines of a far vehicle side slide onto the next beam row, a vertical
+    jump of 0.5-0.9 m that the grade test then rejects)."""
     small_extent: float = 1.5
     """m, candidates at most this long in x and y (pedestrian-sized) need only
     ``small_min_improvement`` over no motion; 0 disables."""
@@ -222,6 +227,9 @@ class ICPFlowConfig:
         if self.spatial_targets not in ("lone", "all", "none"):
             raise ConfigError(f"ICPFlowConfig.spatial_targets must be lone, all or none, "
                               f"got {self.spatial_targets!r}")
+        if self.motion_model not in ("planar", "rigid"):
+            raise ConfigError(f"ICPFlowConfig.motion_model must be planar or rigid, "
+                              f"got {self.motion_model!r}")
         if self.icp_min_dist > self.icp_max_dist:
             raise ConfigError("ICPFlowConfig.icp_min_dist must be <= icp_max_dist")
 

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from .clusters import _group_bounds
 from .config import ICPFlowConfig
-from .rigid import SharedTree, batched_icp, histogram_translation, residuals, thin_candidates
+from .rigid import DOF_PLANAR, DOF_RIGID, DOF_XY, SharedTree, batched_icp, histogram_translation, residuals, thin_candidates
 
 
 def _tilt_and_yaw(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -23,6 +23,14 @@ def _tilt_and_yaw(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     tilt = np.arccos(np.clip(r[:, 2, 2], -1.0, 1.0))
     yaw = np.abs(np.arctan2(r[:, 1, 0], r[:, 0, 0]))
     return tilt, yaw
+
+
+def _motion_models(small: np.ndarray, cfg: ICPFlowConfig) -> np.ndarray:
+    """``int (k,)`` ICP motion model of each candidate (see ``ICPFlowConfig.motion_model``)."""
+    dof = np.full(len(small), DOF_PLANAR if cfg.motion_model == "planar" else DOF_RIGID)
+    if cfg.small_planar:
+        dof[small] = DOF_XY
+    return dof
 
 
 def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
@@ -46,7 +54,7 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
     small = (hi - lo).max(1) <= cfg.small_extent             # pedestrian-sized
     r, t = batched_icp(x, o_s, tree, t0, cfg.icp_iterations, cfg.icp_max_dist,
                        cfg.icp_min_dist, cfg.prune_after, workers, cfg.icp_trim,
-                       small if cfg.small_planar else None)
+                       _motion_models(small, cfg))
     npts = np.bincount(o_s, minlength=k)
     cap = cfg.icp_max_dist
 

@@ -94,6 +94,29 @@ def _kabsch(x: np.ndarray, y: np.ndarray, w: np.ndarray, owner: np.ndarray, k: i
     return r, t, sw
 
 
+DOF_RIGID, DOF_PLANAR, DOF_XY = 0, 1, 2   # motion models of batched_icp
+
+
+def _planar_fit(x: np.ndarray, y: np.ndarray, w: np.ndarray, owner: np.ndarray, k: int,
+                no_yaw: np.ndarray):
+    """Weighted least-squares ``y ~ R_z(theta) x + (tx, ty, 0)`` per owner (2-D Kabsch);
+    ``theta = 0`` where ``no_yaw``. Returns ``R (k, 3, 3)``, ``t (k, 3)``."""
+    sw = np.maximum(np.bincount(owner, w, k), 1e-12)
+    mx = np.stack([np.bincount(owner, w * x[:, c], k) for c in range(2)], 1) / sw[:, None]
+    my = np.stack([np.bincount(owner, w * y[:, c], k) for c in range(2)], 1) / sw[:, None]
+    xc, yc = x[:, :2] - mx[owner], y[:, :2] - my[owner]
+    cross = np.bincount(owner, w * (xc[:, 0] * yc[:, 1] - xc[:, 1] * yc[:, 0]), k)
+    dot = np.bincount(owner, w * (xc[:, 0] * yc[:, 0] + xc[:, 1] * yc[:, 1]), k)
+    theta = np.where(no_yaw, 0.0, np.arctan2(cross, dot))
+    c, s = np.cos(theta), np.sin(theta)
+    r = np.zeros((k, 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    t = np.zeros((k, 3))
+    t[:, 0] = my[:, 0] - (c * mx[:, 0] - s * mx[:, 1])
+    t[:, 1] = my[:, 1] - (s * mx[:, 0] + c * mx[:, 1])
+    return r, t
+
+
 class SharedTree:
     """One KD-tree holding the targets of all candidates, each shifted by ``k * 1000`` m in x."""
 
@@ -122,7 +145,7 @@ def _trim_mask(dist: np.ndarray, owner: np.ndarray, k: int, keep: float) -> np.n
 
 def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.ndarray,
                 iterations: int, max_dist: float, min_dist: float, prune_after: int = 4,
-                workers: int = 1, trim: float = 1.0, planar: np.ndarray | None = None):
+                workers: int = 1, trim: float = 1.0, dof: np.ndarray | None = None):
     """Point-to-point ICP of all candidates and all their initial hypotheses together.
 
     Args:
@@ -136,8 +159,9 @@ def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.nda
             (lowest gated residual) is refined further.
         trim: after pruning, only this fraction of each candidate's closest correspondences
             is used (trimmed ICP: robust to a few foreign points in a candidate).
-        planar: ``bool (k,)`` candidates fitted with an x-y translation only (no rotation, no
-            vertical motion): the mean of their correspondences' x-y offsets.
+        dof: ``int (k,)`` motion model of each candidate: :data:`DOF_RIGID` (full 3-D),
+            :data:`DOF_PLANAR` (yaw and x-y translation) or :data:`DOF_XY` (x-y translation);
+            ``None``: all rigid.
     Returns:
         ``R (k, 3, 3)``, ``t (k, 3)``.
     """
@@ -163,13 +187,11 @@ def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.nda
             w *= _trim_mask(dist, g_owner, k, trim)
         tgt = tree.dst[np.minimum(idx, len(tree.dst) - 1)]
         r_new, t_new, sw = _kabsch(xs, tgt, w, g_owner, h * k)
-        if planar is not None and planar.any():
-            pl = np.tile(planar, h)                                  # (H k,)
-            off = np.stack([np.bincount(g_owner, w * (tgt[:, c] - xs[:, c]), h * k)
-                            for c in range(2)], 1) / np.maximum(sw, 1e-12)[:, None]
-            r_new[pl] = np.eye(3)
-            t_new[pl, :2] = off[pl]
-            t_new[pl, 2] = 0.0
+        if dof is not None:
+            mode = np.tile(dof, h)                                   # (H k,)
+            r_p, t_p = _planar_fit(xs, tgt, w, g_owner, h * k, mode == DOF_XY)
+            pl = mode != DOF_RIGID
+            r_new[pl], t_new[pl] = r_p[pl], t_p[pl]
         upd = sw >= 3
         r[upd] = r_new[upd]
         t[upd] = t_new[upd]
