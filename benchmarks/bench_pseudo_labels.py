@@ -85,8 +85,9 @@ def model_detections(run_dir: str, frames, name: str, cache: Path | None):
 
 
 #: the refinement rules before 2026-12-12 (the paper's recovery and backward completion tests,
-#: without the motion check, re-anchoring and tail cut added for small-object precision)
-BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor="tracker")
+#: without the motion check, re-anchoring, tail cut and duplicate drop added for precision)
+BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor="tracker",
+              recovery_duplicate_iou=None)
 BEFORE_STAGES = ("recovered (before)", "completed (before)")
 
 

@@ -171,3 +171,14 @@ def test_new_fields_validated():
                 dict(backward_motion_tolerance=-1.0)):
         with pytest.raises(ConfigError):
             RefinementConfig(**bad)
+
+
+def test_recovered_rows_on_a_kept_tracks_object_are_dropped(make_tracks):
+    from fast3d.refinement.recovery import drop_duplicate_rows
+    kept = make_tracks([{"track": 1, "frame": f, "box": [0.5 * f, 0, 0, 4, 2, 1.5, 0]}
+                        for f in range(6)])
+    rec = make_tracks([{"track": 9, "frame": f, "box": [0.5 * f + 0.3, 0.2, 0, 4, 2, 1.5, 0]}
+                       for f in range(4, 10)])  # frames 4-5 overlap track 1, 6-9 do not
+    out = drop_duplicate_rows(rec, kept, 0.1)
+    assert out.frame_index.tolist() == [6, 7, 8, 9]
+    assert len(drop_duplicate_rows(rec, kept, 0.99)) == len(rec)  # nearly identical boxes only

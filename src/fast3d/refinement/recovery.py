@@ -147,6 +147,26 @@ def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | No
     return rec.with_rows(origin=np.ones(len(rec), np.int8)), cand, score
 
 
+def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float) -> TrackSet:
+    """Remove the recovered rows whose box overlaps (BEV IoU > ``iou``) a kept track's box in the
+    same frame: the object already has a label there, a second one is a false positive at any
+    IoU threshold (not in the paper; the same rule as backward completion's
+    ``backward_stop_iou``)."""
+    if len(recovered) == 0 or len(kept) == 0:
+        return recovered
+    from ..geometry import iou_bev
+
+    drop = np.zeros(len(recovered), bool)
+    k_order = np.argsort(kept.frame_index, kind="stable")
+    kb = np.searchsorted(kept.frame_index[k_order], np.arange(kept.num_frames + 1))
+    for f in np.unique(recovered.frame_index):
+        r = np.flatnonzero(recovered.frame_index == f)
+        k = k_order[kb[f]:kb[f + 1]]
+        if k.size:
+            drop[r] = (iou_bev(recovered.boxes[r], kept.boxes[k]) > iou).any(axis=1)  # (R_f, K_f)
+    return recovered if not drop.any() else recovered.rows(~drop)
+
+
 def _detection_bounds(tracks: TrackSet):
     t, n = tracks.row_track, tracks.num_tracks
     det = tracks.is_detection

@@ -9,7 +9,8 @@
                 empty tails after the last detection trimmed (not in the paper)
 ``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
                 not in the paper: re-anchored on their detections, tails cut where their
-                flow stops agreeing with their detections' motion)
+                flow stops agreeing with their detections' motion, rows on an object that
+                already has a kept track dropped)
 ``completed``   ``recovered`` extended backwards in time with reversed flow (not in the
                 paper: while the box's flow agrees with the track's detected motion)
 ==============  ===========================================================================
@@ -27,7 +28,7 @@ from .backward import backward_complete
 from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
-from .recovery import recover_tracks, trim_recovered_tails
+from .recovery import drop_duplicate_rows, recover_tracks, trim_recovered_tails
 
 #: the stages :func:`refine` returns, in order
 STAGES: tuple[str, ...] = ("tracked", "filtered", "corrected", "recovered", "completed")
@@ -63,6 +64,8 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     rec, _ = correct_tracks(rec, times, cfg)
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
+    if cfg.recovery_duplicate_iou is not None:
+        rec = drop_duplicate_rows(rec, corrected, cfg.recovery_duplicate_iou)
     recovered = TrackSet.concatenate([corrected, rec])
     completed = backward_complete(recovered, frames, flows, cfg)
     return {"tracked": tracks, "filtered": filtered, "corrected": corrected,
