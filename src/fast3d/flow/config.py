@@ -127,6 +127,12 @@ class ICPFlowConfig:
     """m, a candidate whose points lie this close to a larger moving candidate takes that
     candidate's motion where it explains its points as well as its own fit (fragments of one
     object); 0 disables."""
+    line_distance: float = 2.0
+    """m, a candidate that is a single scan line (see ``line_extent``) within this of a
+    larger moving candidate takes its motion without further test (a beam's hit line on a
+    roof or a side does not move with the object); 0 disables (not in ICP-Flow)."""
+    line_extent: float = 0.3
+    """m, candidates whose middle principal side is below this are line-like."""
     retry_min_points: int = 30
     """frame-t fitting points a candidate needs to be retried."""
     min_source_points: int = 4

@@ -133,6 +133,22 @@ def retry(ids, x, o_s, centre, dst, dt, cfg: ICPFlowConfig, rng, workers, out) -
         arr[good] = new_vals[acc2]
 
 
+def _line_like(x: np.ndarray, owner: np.ndarray, npts: np.ndarray, extent: float) -> np.ndarray:
+    """``bool (k,)`` candidates whose points lie along a line (the middle of the three
+    principal sides, ``sqrt(12 var)``, below ``extent``): one scan line across an object, whose
+    hit positions are set by the beam rather than by the object, so its own fit is meaningless.
+    """
+    k = len(npts)
+    mu = np.stack([np.bincount(owner, x[:, c], k) for c in range(3)], 1) / np.maximum(npts, 1)[:, None]
+    d = x - mu[owner]
+    cov = np.zeros((k, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(owner, d[:, i] * d[:, j], k)
+    lam = np.linalg.eigvalsh(cov / np.maximum(npts, 1)[:, None, None])          # ascending
+    return np.sqrt(12.0 * np.maximum(lam[:, 1], 0.0)) < extent
+
+
 def borrow_neighbour_motion(x, o_s, centre, npts, dst, r, t, accepted, cfg: ICPFlowConfig):
     """Fragments of one object (sparse beams break far vehicles apart) take the motion of a
     larger moving candidate next to them where that motion explains their points at least as
@@ -144,8 +160,10 @@ def borrow_neighbour_motion(x, o_s, centre, npts, dst, r, t, accepted, cfg: ICPF
         return
     world = x + centre[o_s]
     am = anchor[o_s]
-    dist, idx = cKDTree(world[am]).query(world[~am], distance_upper_bound=cfg.neighbour_distance)
-    hit = np.isfinite(dist)
+    line = _line_like(x, o_s, npts, cfg.line_extent) if cfg.line_distance > 0 else np.zeros(k, bool)
+    reach = max(cfg.neighbour_distance, cfg.line_distance)
+    dist, idx = cKDTree(world[am]).query(world[~am], distance_upper_bound=reach)
+    hit = (dist <= cfg.neighbour_distance) | (np.isfinite(dist) & line[o_s[~am]])
     if not hit.any():
         return
     rows = np.nonzero(~am)[0][hit]
@@ -178,7 +196,7 @@ def borrow_neighbour_motion(x, o_s, centre, npts, dst, r, t, accepted, cfg: ICPF
     inl_nb = inliers(np.einsum("mij,mj->mi", r[a], xs) + ta)
     inl_0 = inliers(xs + centre[os_])
     take = ((inl_nb >= cfg.min_inlier_ratio) & (inl_nb >= inl_own - 0.05)
-            & (inl_nb >= inl_0 + cfg.thin_inlier_gain))
+            & (inl_nb >= inl_0 + cfg.thin_inlier_gain)) | line[cand]
     c, n_ = cand[take], nb[take]
     r[c] = r[n_]
     t[c] = np.einsum("kij,kj->ki", r[n_], centre[c] - centre[n_]) + centre[n_] - centre[c] + t[n_]
