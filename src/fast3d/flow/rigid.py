@@ -186,12 +186,16 @@ def batched_icp(src: np.ndarray, owner: np.ndarray, tree: SharedTree, t0: np.nda
         if trim < 1.0 and h == 1:
             w *= _trim_mask(dist, g_owner, k, trim)
         tgt = tree.dst[np.minimum(idx, len(tree.dst) - 1)]
-        r_new, t_new, sw = _kabsch(xs, tgt, w, g_owner, h * k)
-        if dof is not None:
-            mode = np.tile(dof, h)                                   # (H k,)
-            r_p, t_p = _planar_fit(xs, tgt, w, g_owner, h * k, mode == DOF_XY)
-            pl = mode != DOF_RIGID
-            r_new[pl], t_new[pl] = r_p[pl], t_p[pl]
+        mode = np.tile(dof, h) if dof is not None else np.zeros(h * k, np.int64)  # (H k,)
+        pl = mode != DOF_RIGID
+        if pl.all():                                             # no SVD needed
+            r_new, t_new = _planar_fit(xs, tgt, w, g_owner, h * k, mode == DOF_XY)
+            sw = np.bincount(g_owner, w, h * k)
+        else:
+            r_new, t_new, sw = _kabsch(xs, tgt, w, g_owner, h * k)
+            if pl.any():
+                r_p, t_p = _planar_fit(xs, tgt, w, g_owner, h * k, mode == DOF_XY)
+                r_new[pl], t_new[pl] = r_p[pl], t_p[pl]
         upd = sw >= 3
         r[upd] = r_new[upd]
         t[upd] = t_new[upd]
