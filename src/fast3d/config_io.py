@@ -63,3 +63,36 @@ def config_from_dict(cls, d: dict, where: str = "config"):
     if unknown:
         raise ConfigError(f"{where}: unknown {cls.__name__} keys {sorted(unknown)}")
     return cls(**{k: _coerce(hints[k], v, f"{where}.{k}") for k, v in d.items()})
+
+
+def merge_dicts(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys replaced, recursively for nested mappings."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_preset_file(path, cls, presets: dict, default: str):
+    """Config ``cls`` from a YAML file whose keys override the preset named by its ``preset`` key
+    (``default`` when absent): a partial file changes only what it names."""
+    from pathlib import Path
+
+    import yaml
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: neither a preset ({sorted(presets)}) nor a config file")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at top level")
+    data = dict(data)
+    data.pop("schema_version", None)
+    preset = data.get("preset", default)
+    if "preset" not in {f.name for f in dataclasses.fields(cls)}:
+        data.pop("preset", None)
+    if preset not in presets:
+        raise ConfigError(f"{path}: unknown preset {preset!r}; known: {sorted(presets)}")
+    return config_from_dict(cls, merge_dicts(config_to_dict(presets[preset]), data), str(path))

@@ -39,3 +39,22 @@ def test_bad_configs():
         SelfTrainingConfig(label_stage="raw")
     with pytest.raises(ConfigError, match="head"):
         RunConfig(detector_heads=("pointrcnn",))
+
+
+def test_partial_yaml_overrides_the_named_preset(tmp_path):
+    from fast3d.config_io import load_preset_file
+    path = tmp_path / "run.yaml"
+    path.write_text("preset: full\nsimulation: {source_train_sequences: 3, source_frames: 5}\n"
+                    "pseudo_label_threshold: 0.7\n")
+    cfg = load_preset_file(path, RunConfig, PRESETS, "quick")
+    full = get_preset("full")
+    assert cfg.preset == "full" and cfg.pseudo_label_threshold == 0.7
+    assert cfg.simulation.source_train_sequences == 3 and cfg.simulation.source_frames == 5
+    assert cfg.simulation.target_train_sequences == full.simulation.target_train_sequences
+    assert cfg.methods == full.methods
+    path.write_text("simulation: {no_such_key: 1}\n")
+    with pytest.raises(ConfigError, match="run.yaml.*no_such_key"):
+        load_preset_file(path, RunConfig, PRESETS, "quick")
+    path.write_text("preset: nope\n")
+    with pytest.raises(ConfigError, match="unknown preset 'nope'"):
+        load_preset_file(path, RunConfig, PRESETS, "quick")

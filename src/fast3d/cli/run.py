@@ -11,6 +11,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="quick", choices=("quick", "full"),
                         help="quick: SO / FAST3D / FS in minutes on a CPU; full: every baseline "
                              "and ablation (default: quick)")
+    parser.add_argument("--config", default=None,
+                        help="YAML file whose keys override the preset named by its 'preset' key "
+                             "(e.g. 'simulation: {source_train_sequences: 24}')")
     parser.add_argument("--out", default=None, help="run folder (default: runs/<preset>); an "
                         "existing one is resumed where it stopped")
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda (default: auto)")
@@ -21,10 +24,14 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from ..self_training.config import get_preset
+    from ..config_io import load_preset_file
+    from ..self_training.config import PRESETS, RunConfig, get_preset
     from ..self_training.run import run_main
 
-    cfg = replace(get_preset(args.preset), device=args.device)
+    cfg = get_preset(args.preset)
+    if args.config:
+        cfg = load_preset_file(args.config, RunConfig, PRESETS, args.preset)
+    cfg = replace(cfg, device=args.device)
     out = Path(args.out) if args.out else Path("runs") / args.preset
     report = run_main(cfg, out, log=lambda m: print(m, flush=True), progress=not args.quiet)
     print(f"report written to {report}")

@@ -20,7 +20,7 @@ from typing import Literal
 
 import yaml
 
-from ..config_io import config_from_dict, config_to_dict  # noqa: F401  (re-exported)
+from ..config_io import config_from_dict, config_to_dict, load_preset_file  # noqa: F401 (re-exported)
 from ..errors import ConfigError
 from ..records import CLASS_NAMES
 
@@ -221,26 +221,4 @@ def load_config(spec: str | Path) -> TrainConfig:
     """A preset name (``quick``/``full``) or a YAML file (partial files override ``quick``)."""
     if str(spec) in PRESETS:
         return PRESETS[str(spec)]
-    path = Path(spec)
-    if not path.is_file():
-        raise ConfigError(f"{path}: neither a preset ({sorted(PRESETS)}) nor a config file")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at top level")
-    data = dict(data)
-    data.pop("schema_version", None)
-    preset = data.pop("preset", "quick")
-    if preset not in PRESETS:
-        raise ConfigError(f"{path}: unknown preset {preset!r}; known: {sorted(PRESETS)}")
-    merged = _merge(config_to_dict(PRESETS[preset]), data)
-    return config_from_dict(TrainConfig, merged, str(path))
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+    return load_preset_file(spec, TrainConfig, PRESETS, "quick")
