@@ -8,22 +8,25 @@ Steps (all in the world frame, ego motion removed by the poses):
 1. ground removal by RANSAC in both frames, plus raised ground levels (sidewalk slabs) kept out
    of the clustering (:mod:`fast3d.flow.prepare`);
 2. object candidates (:func:`fast3d.flow.clusters.object_candidates`): two-frame voxel
-   clusters, the frame-t components inside them, components of over-large clusters (split
-   with a finer voxel), clusters seen at t only (paired across frames by the Hungarian method
-   or matched against nearby t + 1 points);
+   clusters, the frame-t components inside them, components of over-large clusters (their
+   floor layer taken off, then split with a finer voxel: pedestrians on a kept sidewalk),
+   clusters seen at t only (paired across frames by the Hungarian method or matched against
+   nearby t + 1 points);
 3. per candidate: translation hypotheses from the displacement histogram, the centroid shift and
    no motion, then batched point-to-point ICP (:mod:`fast3d.flow.rigid`,
-   ``scipy.spatial.cKDTree`` + numpy SVD) keeping the best hypothesis;
+   ``scipy.spatial.cKDTree``) keeping the best hypothesis; by default planar (yaw and x-y
+   translation), pedestrian-sized candidates x-y translation only;
 4. rejection of implausible transforms (too fast, climbing too steeply, too few inliers, no
    gain over the identity) and of too slow ones (snapped to static); an implausible rotation
    (out of plane, or too fast a turn) is dropped and the translation alone is judged; flat
    candidates (walls) keep motion along themselves only with clear evidence; candidates whose
    targets explain few of their points are retried against all nearby t + 1 points;
 5. a frame-t component keeps its own motion only if clearly better than its cluster's; small
-   candidates next to a larger moving one take its motion where it explains them as well;
-6. per-point flow ``R (p - c) + c + t - p`` for the source points of accepted candidates and
-   the ground points inside their footprint; all other points (ground, unmatched, static) get
-   zero flow.
+   candidates next to a larger moving one take its motion where it explains them as well,
+   single scan lines next to one take it always;
+6. per-point flow ``R (p - c) + c + t - p`` for the source points of accepted candidates, the
+   ground points inside their footprint and the raised-ground points touching a moving
+   vehicle-sized one; all other points (ground, unmatched, static) get zero flow.
 """
 
 from __future__ import annotations
