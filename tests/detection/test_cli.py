@@ -1,4 +1,4 @@
-"""``fast3d train`` / ``fast3d detect`` on a tiny simulated dataset, and their bad input."""
+"""``fast3d train`` / ``fast3d calibrate`` / ``fast3d detect`` on a tiny simulated dataset, and their bad input."""
 
 import pytest
 import yaml
@@ -31,6 +31,9 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert main(["train", "--data", str(dataset), "--config", str(cfg), "--out", str(run),
                  "--device", "cpu", "--threads", "1"]) == 0
     assert (run / "checkpoint.pt").is_file() and (run / "config.yaml").is_file()
+    assert main(["calibrate", "--model", str(run), "--data", str(dataset), "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert (run / "calibration.json").is_file() and "Vehicle:" in out and "detections" in out
     dets = tmp_path / "dets"
     assert main(["detect", "--model", str(run), "--data", str(dataset), "--out", str(dets),
                  "--tta", "--tta-threshold", "0.0", "--threads", "1",
@@ -52,3 +55,4 @@ def test_bad_input_exits_2(tmp_path, dataset, capsys):
                  "--out", str(tmp_path / "r")]) == 2
     assert main(["train", "--data", str(dataset), "--device", "tpu", "--out",
                  str(tmp_path / "r")]) == 2
+    assert main(["calibrate", "--model", str(tmp_path / "nope"), "--data", str(dataset)]) == 2
