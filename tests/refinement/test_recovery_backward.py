@@ -158,9 +158,22 @@ def test_recovered_track_reanchored_on_its_detections(make_tracks):
     ts = ts.with_rows(det_boxes=det)
     old, _, _ = recover_tracks(ts, frames, flows, RefinementConfig(recovery_anchor="tracker"))
     np.testing.assert_allclose(old.boxes[:, 1] - gw[:11, 1], 0.3)
-    new, _, _ = recover_tracks(ts, frames, flows)
+    new, _, _ = recover_tracks(ts, frames, flows, RefinementConfig(recovery_anchor_bandwidth=None))
     np.testing.assert_allclose(new.boxes[:, 1] - gw[:11, 1], 0.1, atol=1e-4)
     np.testing.assert_allclose(new.boxes[:, 3:], old.boxes[:, 3:])  # size, heading untouched
+
+
+def test_reanchoring_bandwidth_follows_a_drifting_flow(make_tracks):
+    """Flow 10 % too slow: the propagated trajectory falls 0.6 m behind in 1 s. One offset per
+    track (the mean of 0, 0.3, 0.6 m) leaves 0.3 m at the end; time-local offsets follow."""
+    frames, flows = line_scene(12, velocity=(6.0, 0.0))
+    slow = [f.__class__(f.flow * 0.9, dt=f.dt, is_ground=f.is_ground) for f in flows]
+    gw = _gt_world(frames)
+    ts = _removed_track(frames, [0, 5, 10], make_tracks)
+    one, _, _ = recover_tracks(ts, frames, slow, RefinementConfig(recovery_anchor_bandwidth=None))
+    np.testing.assert_allclose(one.boxes[-1, 0] - gw[10, 0], -0.3, atol=1e-3)
+    local, _, _ = recover_tracks(ts, frames, slow, RefinementConfig(recovery_anchor_bandwidth=0.05))
+    np.testing.assert_allclose(local.boxes[[0, 5, 10], 0], gw[[0, 5, 10], 0], atol=1e-3)
 
 
 def test_new_fields_validated():

@@ -71,12 +71,20 @@ class RefinementConfig:
     paper: a recovered track has few detections, and the tracker's states up to the second one
     carry all of the first one's error; on the simulated benchmark recovered pedestrian tracks
     whose first detection was 0.3 m off missed IoU 0.5 for tens of frames). Tuned on seeds
-    11-14: the worst pedestrian precision change of recovery went from -4.9 to -1.0 points, and
-    vehicles' from -2.6 to -0.8."""
+    11-14 with one offset per track: the worst pedestrian precision change of recovery went from
+    -4.9 to -1.0 points, cyclists' from -5.7 to +1.0, vehicles' from -2.6 to -0.8 (see
+    :attr:`recovery_anchor_bandwidth` for the default time-local offsets)."""
     recovery_anchor_detections: int | None = None
     """Only the track's this many detections with the most points give the offset (the size
     correction's reliability order, Sec. 3.3); ``None``: all of them (not in the paper; on tuning
     seeds 11-14 all beat 3 and 1, as the detections' own jitter averages out)."""
+    recovery_anchor_bandwidth: float | None = 1.0
+    """Seconds: each row's offset is the mean of the detections' offsets weighted by a Gaussian
+    of their time distance with this standard deviation, so the boxes follow a propagation that
+    drifts (estimated flow); ``None``: one offset per track (not in the paper). Tuning seeds:
+    with ICP flow (seed 12) vehicle recovery precision -1.8 / -4.6 with one offset per track,
+    -0.2 / -0.7 with 1 s (0.5 s: -0.1 / -0.5); with GT flow, where propagation does not drift,
+    1 s costs vehicles up to 1.1 points against one offset (0.5 s: up to 2.4)."""
     recovery_duplicate_iou: float | None = 0.1
     """Recovered rows whose box overlaps a kept (filtered) track's box in the same frame with BEV
     IoU above this are dropped; ``None``: kept (the paper). Not in the paper: a removed track is
@@ -144,6 +152,8 @@ class RefinementConfig:
                   ("recovery_iou", 0 < self.recovery_iou <= 1),
                   ("recovery_match_fraction", 0 < self.recovery_match_fraction <= 1),
                   ("recovery_iou_type", self.recovery_iou_type in ("bev", "3d")),
+                  ("recovery_anchor_bandwidth", self.recovery_anchor_bandwidth is None
+                   or self.recovery_anchor_bandwidth > 0),
                   ("recovery_duplicate_iou", self.recovery_duplicate_iou is None
                    or 0 <= self.recovery_duplicate_iou < 1),
                   ("recovery_tail", self.recovery_tail in ("keep", "motion", "cut")),

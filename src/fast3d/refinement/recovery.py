@@ -72,11 +72,13 @@ def propagate_by_flow(frames: list[Frame], flows: list[Flow | None], start_boxes
 
 
 def _reanchor(tracks: TrackSet, keep: np.ndarray, prop: np.ndarray, pos: np.ndarray,
-              k: int | None) -> TrackSet:
+              k: int | None, times: np.ndarray, bandwidth: float | None) -> TrackSet:
     """Boxes of the ``keep (T,)`` tracks re-placed on their flow-propagated trajectory
     ``prop (C, F, 7)`` (candidate ``pos[track]``), shifted by the mean offset from it of their
-    detections (the ``k`` with the most points; ``None``: all); rows after the trajectory keep
-    the last shift. Sizes and headings are left to the correction step."""
+    detections (the ``k`` with the most points; ``None``: all), each detection weighted by a
+    Gaussian of its time distance (``bandwidth`` seconds; ``None``: equal weights, one offset per
+    track); rows after the trajectory keep the last shift. Sizes and headings are left to the
+    correction step."""
     from .correction import top_k_detection_rows
 
     t = tracks.row_track
@@ -90,7 +92,16 @@ def _reanchor(tracks: TrackSet, keep: np.ndarray, prop: np.ndarray, pos: np.ndar
     tw = np.bincount(t[rows], weights=w, minlength=tracks.num_tracks)
     off = np.stack([np.bincount(t[rows], weights=w * res[:, d], minlength=tracks.num_tracks)
                     for d in range(3)], 1) / np.maximum(tw, 1e-12)[:, None]  # (T, 3)
-    shift = np.where(inside[:, None], pb + off[t[rows]] - tracks.boxes[rows, :3], np.nan)
+    off_row = off[t[rows]]  # (R', 3)
+    if bandwidth is not None:  # time-local offsets: follow a drifting propagation
+        tr = times[tracks.frame_index[rows]]
+        bounds = np.searchsorted(t[rows], np.unique(t[rows]), side="left").tolist() + [rows.size]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            an = np.flatnonzero(anchor[a:b]) + a
+            if an.size:
+                wgt = np.exp(-0.5 * ((tr[a:b, None] - tr[None, an]) / bandwidth) ** 2)  # (Rg, Ag)
+                off_row[a:b] = (wgt @ res[an]) / np.maximum(wgt.sum(1), 1e-300)[:, None]
+    shift = np.where(inside[:, None], pb + off_row - tracks.boxes[rows, :3], np.nan)
     # rows after the propagated span (the tail) keep the track's last shift
     idx = np.where(inside, np.arange(rows.size), -1)
     idx = np.maximum.accumulate(idx)  # last inside row so far (same track: spans start at row 0)
@@ -142,7 +153,9 @@ def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | No
         score[ci] = reached[ci] / np.maximum(total[ci], 1)
     keep = cand & (np.nan_to_num(score, nan=0.0) >= cfg.recovery_match_fraction)
     if cfg.recovery_anchor == "detections" and keep.any():
-        removed = _reanchor(removed, keep, prop, pos, cfg.recovery_anchor_detections)
+        from .refine import frame_times
+        removed = _reanchor(removed, keep, prop, pos, cfg.recovery_anchor_detections,
+                            frame_times(frames, cfg.motion.default_dt), cfg.recovery_anchor_bandwidth)
     rec = removed.select_tracks(keep)
     return rec.with_rows(origin=np.ones(len(rec), np.int8)), cand, score
 
