@@ -88,6 +88,34 @@ def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float) 
     return lab
 
 
+def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
+    """Pedestrian-sized pieces (at most ``small_extent`` long, ``2 min_cluster_points``
+    points) of frame-t components between ``person_split_extent`` and ``fine_extent`` long,
+    found like :func:`split_off_floor`, become components of their own; the rest of each
+    component stays whole (a vehicle is not broken up). Returns ``(sub, nsub)``."""
+    _, _, e0 = cluster_stats(src, sub, nsub)
+    top = cfg.fine_extent or cfg.max_cluster_extent
+    mid = np.nonzero((e0[sub] > cfg.person_split_extent) & (e0[sub] <= top))[0]
+    if len(mid) == 0:
+        return sub, nsub
+    piece = split_off_floor(src[mid], cfg.fine_voxel, cfg.floor_cell, cfg.floor_band)
+    npc = int(piece.max()) + 1
+    cnt, _, ext = cluster_stats(src[mid], piece, npc)
+    zlo = np.full(npc, np.inf)
+    zhi = np.full(npc, -np.inf)
+    np.minimum.at(zlo, piece, src[mid, 2])
+    np.maximum.at(zhi, piece, src[mid, 2])
+    person = (ext <= cfg.small_extent) & (cnt >= 2 * cfg.min_cluster_points) & (zhi - zlo >= 1.0)
+    person[-1] = False if cfg.floor_band > 0 else person[-1]     # the floor layer label
+    pick = person[piece]
+    if not pick.any():
+        return sub, nsub
+    sub = sub.copy()
+    sub[mid[pick]] = nsub + piece[pick]
+    _, sub = np.unique(sub, return_inverse=True)
+    return sub.reshape(-1), int(sub.max()) + 1
+
+
 @njit(cache=True)
 def _group_bounds(xy, labels, n):  # pragma: no cover - compiled
     lo = np.full((n, 2), np.inf)
@@ -201,6 +229,8 @@ def object_candidates(src: np.ndarray, dst: np.ndarray, cfg: ICPFlowConfig, dt: 
             sub[big] = nsub + fine
             _, sub = np.unique(sub, return_inverse=True)
             nsub = int(sub.max()) + 1
+        if cfg.person_split_extent > 0:
+            sub, nsub = _split_off_people(src, sub, nsub, cfg)
     sub_joint = np.zeros(nsub, np.int64)
     sub_joint[sub] = ls                                  # every component lies in one joint cluster
     sub_cnt = np.bincount(sub, minlength=nsub)

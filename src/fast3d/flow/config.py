@@ -99,6 +99,10 @@ class ICPFlowConfig:
     fine_extent: float = 12.0
     """m, frame-t components longer than this in x or y are split again with ``fine_voxel``;
     0 means ``max_cluster_extent``."""
+    person_split_extent: float = 6.0
+    """m, frame-t components longer than this (but below ``fine_extent``) give up their
+    pedestrian-sized pieces (``small_extent``) after the floor split as candidates of their
+    own, the rest staying whole (a pedestrian next to a parked car); 0 disables."""
     floor_band: float = 0.2
     """m, before that finer split, points within this height of the lowest point of their
     ``floor_cell`` square (a sidewalk that RANSAC kept, the foot of a hedge) are taken off,
