@@ -10,7 +10,8 @@ Goals measured:
 3. <= 1 s per frame pair of ~150,000 points end to end (both frames' ground removal included,
    nothing cached), 2 cores. Wall time and process CPU time are both reported, with the load.
 
-Usage: ``.venv/bin/python benchmarks/bench_flow.py [--sequences 6] [--frames 3] [--workers 1]``
+Usage: ``.venv/bin/python benchmarks/bench_flow.py [--sequences 6] [--frames 3] [--workers 1]
+[--timing-workers 1 2]``
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -155,7 +157,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the timing runs")
     ap.add_argument("--spatial-targets", nargs="+", choices=["lone", "all", "none"],
                     help="ablation: one icp row per ICPFlowConfig.spatial_targets value")
+    ap.add_argument("--timing-workers", type=int, nargs="+", default=[1],
+                    help="KD-tree query threads of the timing runs (one line each)")
     args = ap.parse_args()
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+    except OSError:
+        commit = "?"
+    print(f"commit {commit or '?'}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     load0 = os.getloadavg()
     sim, pairs = simulated(args)
     real = av2(args)
@@ -175,10 +185,12 @@ def main() -> None:
                   f"{s['three_way']:.4f} | {s['epe3d']:.4f} | {s['acc_strict']:.3f} | "
                   f"{s['acc_relaxed']:.3f} | {s['outliers']:.3f} | {s['boxes']} | "
                   f"{s['box_ok']:.3f} | {s['box_median']:.3f} | {wall:.3f} | {cpu:.3f} |")
-    t_sim = timing(pairs[0][:2], args.repeats, args.workers)
-    print(f"\nTiming (best of {args.repeats}, default icp, nothing cached), simulated pair of "
-          f"{len(pairs[0][0]):,} + {len(pairs[0][1]):,} points: wall {t_sim['wall']:.3f} s, CPU "
-          f"{t_sim['cpu']:.3f} s (of which preparation of both frames {t_sim['prep_cpu']:.3f} s)")
+    for w in args.timing_workers:
+        t_sim = timing(pairs[0][:2], args.repeats, w)
+        print(f"\nTiming (best of {args.repeats}, default icp, nothing cached, workers={w}), "
+              f"simulated pair of {len(pairs[0][0]):,} + {len(pairs[0][1]):,} points: wall "
+              f"{t_sim['wall']:.3f} s, CPU {t_sim['cpu']:.3f} s (of which preparation of both "
+              f"frames {t_sim['prep_cpu']:.3f} s); load {os.getloadavg()[0]:.1f}")
     if real is None:
         print("\nAV2 pair: skipped (data or fast3d.data.av2 missing)")
         return
@@ -190,9 +202,11 @@ def main() -> None:
     for name, (s, wall, cpu, _) in real.items():
         print(f"| {name} | {s['fd']:.4f} | {s['fs']:.4f} | {s['bs']:.4f} | {s['three_way']:.4f} | "
               f"{s['boxes']} | {s['box_ok']:.3f} | {wall:.3f} | {cpu:.3f} |")
-    t_av2 = timing(av2_frames()[:2], args.repeats, args.workers)
-    print(f"\nTiming (best of {args.repeats}, default icp), AV2 pair: wall {t_av2['wall']:.3f} s, "
-          f"CPU {t_av2['cpu']:.3f} s (preparation {t_av2['prep_cpu']:.3f} s)")
+    for w in args.timing_workers:
+        t_av2 = timing(av2_frames()[:2], args.repeats, w)
+        print(f"\nTiming (best of {args.repeats}, default icp, workers={w}), AV2 pair: wall "
+              f"{t_av2['wall']:.3f} s, CPU {t_av2['cpu']:.3f} s (preparation "
+              f"{t_av2['prep_cpu']:.3f} s); load {os.getloadavg()[0]:.1f}")
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 
 

@@ -156,7 +156,7 @@ class ICPFlowConfig:
     """ICP iterations after which only each candidate's best hypothesis is refined further."""
     icp_points: int = 200
     """at most this many source points per cluster are used to fit (all points get flow)."""
-    icp_iterations: int = 10
+    icp_iterations: int = 8
     """ICP iterations (all clusters are refined together, batched)."""
     icp_trim: float = 1.0
     """fraction of each candidate's closest correspondences used after pruning (trimmed ICP,

@@ -68,6 +68,7 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
     bad_rot = (tilt > np.radians(cfg.max_tilt_deg)) | (yaw > np.radians(cfg.max_yaw_rate_deg) * dt)
     r[bad_rot] = np.eye(3)              # implausible rotation (e.g. articulated pedestrians):
     thin, normal = thin_candidates(x, o_s, npts, k, cfg.thin_extent)     # keep translation
+    res = rms_res(r, t)
     if thin.any():
         # flat walls slide along themselves under ICP (their visible part changes with the
         # ego's view): keep the motion along the plane only if it makes clearly more points
@@ -75,13 +76,14 @@ def register(x, o_s, y, o_d, k, dt, cfg: ICPFlowConfig, rng, workers):
         t_n = t.copy()                                   # the motion along the normal only
         t_n[:, :2] = normal * np.einsum("ki,ki->k", t[:, :2], normal)[:, None]
         inl_n = np.bincount(o_s, rms_res(eye, t_n) < cfg.inlier_dist, k) / npts
-        inl1 = np.bincount(o_s, rms_res(r, t) < cfg.inlier_dist, k) / npts
+        inl1 = np.bincount(o_s, res < cfg.inlier_dist, k) / npts
         slide = thin & (inl1 - inl_n < cfg.thin_inlier_gain)
         r[slide] = np.eye(3)
         t[slide] = t_n[slide]
+        if slide.any():
+            res = rms_res(r, t)
     speed = np.linalg.norm(t[:, :2], axis=1) / dt
     z_max = cfg.max_grade * speed * dt + cfg.z_tolerance
-    res = rms_res(r, t)
     inl = np.bincount(o_s, res < cfg.inlier_dist, k) / npts
     rms = np.sqrt(np.bincount(o_s, res ** 2, k) / npts)
     gain = np.full(k, 1.0 - cfg.min_improvement)
