@@ -60,7 +60,8 @@ def voxel_clusters(points: np.ndarray, voxel: float) -> np.ndarray:
     return lab[inv].astype(np.int64)
 
 
-def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float) -> np.ndarray:
+def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float,
+                    return_floor: bool = False):
     """Connected components of an over-large cluster after taking off its floor layer.
 
     A pedestrian standing on a sidewalk that RANSAC kept (uneven ground, or a slab too narrow
@@ -70,10 +71,12 @@ def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float) 
     (static: too large to be an object). ``band <= 0`` clusters all points as they are.
 
     Returns:
-        ``int64 (M,)`` labels ``0 .. C-1``.
+        ``int64 (M,)`` labels ``0 .. C-1`` (with ``return_floor`` also the ``bool (M,)``
+        floor mask).
     """
     if band <= 0 or len(points) == 0:
-        return voxel_clusters(points, voxel)
+        lab = voxel_clusters(points, voxel)
+        return (lab, np.zeros(len(points), bool)) if return_floor else lab
     c = np.floor(points[:, :2] / cell).astype(np.int64)
     _, inv = np.unique(c[:, 0] * (1 << 32) + c[:, 1], return_inverse=True)
     inv = inv.reshape(-1)
@@ -85,7 +88,7 @@ def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float) 
     sub = voxel_clusters(points[rest], voxel)
     lab[rest] = sub
     lab[floor] = int(sub.max()) + 1 if len(sub) else 0
-    return lab
+    return (lab, floor) if return_floor else lab
 
 
 def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
@@ -98,7 +101,8 @@ def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
     mid = np.nonzero((e0[sub] > cfg.person_split_extent) & (e0[sub] <= top))[0]
     if len(mid) == 0:
         return sub, nsub
-    piece = split_off_floor(src[mid], cfg.fine_voxel, cfg.floor_cell, cfg.floor_band)
+    piece, floor = split_off_floor(src[mid], cfg.fine_voxel, cfg.floor_cell, cfg.floor_band,
+                                   return_floor=True)
     npc = int(piece.max()) + 1
     cnt, _, ext = cluster_stats(src[mid], piece, npc)
     zlo = np.full(npc, np.inf)
@@ -106,8 +110,7 @@ def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
     np.minimum.at(zlo, piece, src[mid, 2])
     np.maximum.at(zhi, piece, src[mid, 2])
     person = (ext <= cfg.small_extent) & (cnt >= 2 * cfg.min_cluster_points) & (zhi - zlo >= 1.0)
-    person[-1] = False if cfg.floor_band > 0 else person[-1]     # the floor layer label
-    pick = person[piece]
+    pick = person[piece] & ~floor                                # never the floor layer
     if not pick.any():
         return sub, nsub
     sub = sub.copy()

@@ -5,7 +5,7 @@
 - :func:`retry`: candidates whose targets explain few of their points are registered again
   against every nearby frame-t+1 point.
 - :func:`borrow_neighbour_motion`: fragments of one object take the motion of a larger moving
-  neighbour where it explains them as well as their own fit.
+  neighbour where it explains them as well as their own fit (single scan lines: always).
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 
 from .clusters import _group_bounds
 from .config import ICPFlowConfig
-from .rigid import DOF_PLANAR, DOF_RIGID, DOF_XY, SharedTree, batched_icp, histogram_translation, residuals, thin_candidates
+from .rigid import (DOF_PLANAR, DOF_RIGID, DOF_XY, SharedTree, batched_icp, histogram_translation,
+                    residuals, thin_candidates)
 
 
 def _tilt_and_yaw(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
