@@ -134,3 +134,26 @@ def test_raised_points_touching_a_moving_car_take_its_motion():
             np.testing.assert_allclose(sill, move, atol=0.2)
         else:
             np.testing.assert_allclose(sill, 0.0, atol=1e-6)             # left behind
+
+
+def test_person_beside_a_parked_car_becomes_its_own_candidate():
+    from fast3d.flow.clusters import object_candidates
+    rng = np.random.default_rng(6)
+
+    def scene(shift):
+        car = rng.uniform([-3.0, -1.0, 0.0], [3.0, 1.0, 1.5], (3000, 3))     # a van, 6 m
+        floor = np.c_[rng.uniform(-4, 4, 2000), rng.uniform(1.0, 2.5, 2000), np.zeros(2000)]
+        return np.concatenate([_person(rng, [1.0 + shift, 1.75, 0.0]), car, floor])
+
+    src, dst = scene(0.0), scene(0.13)
+    person = np.arange(300)[src[:300, 2] > 0.25]
+    body = np.arange(300, 3300)
+    for split, apart in ((6.0, True), (0.0, False)):
+        cfg = ICPFlowConfig(person_split_extent=split)
+        joint, comp, *_ = object_candidates(src, dst, cfg, 0.1)
+        assert len(np.unique(joint[np.r_[person, body]])) == 1           # one two-frame cluster
+        own = np.unique(comp[person])
+        if apart:
+            assert len(own) == 1 and own[0] >= 0 and not np.isin(own, comp[body]).any()
+        else:
+            assert np.isin(own, comp[body]).all()                        # glued to the van

@@ -92,8 +92,8 @@ def split_off_floor(points: np.ndarray, voxel: float, cell: float, band: float,
 
 
 def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
-    """Pedestrian-sized pieces (at most ``small_extent`` long, ``2 min_cluster_points``
-    points) of frame-t components between ``person_split_extent`` and ``fine_extent`` long,
+    """Pedestrian-sized pieces (at most ``small_extent`` long, ``person_min_height`` tall,
+    ``2 min_cluster_points`` points) of frame-t components between ``person_split_extent`` and ``fine_extent`` long,
     found like :func:`split_off_floor`, become components of their own; the rest of each
     component stays whole (a vehicle is not broken up). Returns ``(sub, nsub)``."""
     _, _, e0 = cluster_stats(src, sub, nsub)
@@ -109,7 +109,8 @@ def _split_off_people(src, sub, nsub, cfg: ICPFlowConfig):
     zhi = np.full(npc, -np.inf)
     np.minimum.at(zlo, piece, src[mid, 2])
     np.maximum.at(zhi, piece, src[mid, 2])
-    person = (ext <= cfg.small_extent) & (cnt >= 2 * cfg.min_cluster_points) & (zhi - zlo >= 1.0)
+    person = ((ext <= cfg.small_extent) & (cnt >= 2 * cfg.min_cluster_points)
+              & (zhi - zlo >= cfg.person_min_height))
     pick = person[piece] & ~floor                                # never the floor layer
     if not pick.any():
         return sub, nsub

@@ -97,12 +97,17 @@ class ICPFlowConfig:
     """m, frame-t components larger than ``max_cluster_extent`` are split again with this
     voxel (objects touching structures); 0 disables."""
     fine_extent: float = 12.0
-    """m, frame-t components longer than this in x or y are split again with ``fine_voxel``;
-    0 means ``max_cluster_extent``."""
+    """m, frame-t components longer than this in x or y are split again with ``fine_voxel``
+    (after the floor split); 0 means ``max_cluster_extent``. 12 m instead of 20 m: a
+    pedestrian beside a parked car and a hedge makes components of 11-12 m."""
     person_split_extent: float = 6.0
     """m, frame-t components longer than this (but below ``fine_extent``) give up their
-    pedestrian-sized pieces (``small_extent``) after the floor split as candidates of their
-    own, the rest staying whole (a pedestrian next to a parked car); 0 disables."""
+    pedestrian-sized pieces (``small_extent`` long, ``person_min_height`` tall) after the floor
+    split as candidates of their own, the rest staying whole so that vehicles are not broken
+    up (a pedestrian next to a parked car); 0 disables (not in ICP-Flow)."""
+    person_min_height: float = 1.0
+    """m, height a piece needs to be split off that way (a standing person; vehicle pieces of
+    that footprint are mostly lower)."""
     floor_band: float = 0.2
     """m, before that finer split, points within this height of the lowest point of their
     ``floor_cell`` square (a sidewalk that RANSAC kept, the foot of a hedge) are taken off,
@@ -180,9 +185,12 @@ class ICPFlowConfig:
     jump of 0.5-0.9 m that the grade test then rejects)."""
     small_extent: float = 1.5
     """m, candidates at most this long in x and y (pedestrian-sized) need only
-    ``small_min_improvement`` over no motion; 0 disables."""
+    ``small_min_improvement`` over no motion and are fitted as ``small_planar`` says; 0: none
+    is small. (Not in ICP-Flow, which treats all clusters alike.)"""
     small_min_improvement: float = 0.1
-    """``min_improvement`` of small candidates."""
+    """``min_improvement`` of small candidates: a walker moves 0.1-0.2 m per frame, close to
+    the point spacing, and swings its limbs, so its fit lowers the residual of no motion by
+    only 10-25 %."""
     small_planar: bool = True
     """small candidates are fitted with an x-y translation only (no rotation, no vertical
     motion): a pedestrian's swinging limbs and one-sided view make ICP tilt, climb and turn
