@@ -1,10 +1,12 @@
 """Augmentations: boxes and their points move together; GT sampling pastes non-overlapping objects."""
 
 import numpy as np
+import pytest
 
 from fast3d.detection import AugmentConfig
 from fast3d.detection.augment import GTDatabase, global_augment, gt_sample, inside_any
 from fast3d.geometry import count_points_in_boxes, iou_bev, points_in_boxes_mask
+from fast3d.records import Boxes
 from synthetic import make_samples
 
 
@@ -53,3 +55,33 @@ def test_gt_sampling_adds_non_overlapping_objects_with_points():
     n = count_points_in_boxes(out_pts, out.boxes[len(boxes):])
     assert np.all(n >= 5)
     assert GTDatabase.build([], 5).points.shape == (0, 3)
+
+
+def _flat_scene(ground_z, box=None, seed=0):
+    rng = np.random.default_rng(seed)
+    g = np.column_stack([rng.uniform(0, 40, 4000), rng.uniform(-20, 20, 4000),
+                         np.full(4000, ground_z)]).astype(np.float32)
+    if box is None:
+        return g, Boxes.empty()
+    from synthetic import box_surface_points
+    b = np.array(box, float)
+    return (np.concatenate([g, box_surface_points(b, rng, 200)]),
+            Boxes(b[None], np.array(["Vehicle"])))
+
+
+def test_ground_aligned_sampling_keeps_height_above_local_ground():
+    from fast3d.detection.augment import local_ground
+    src = _flat_scene(-1.7, [20.0, 5.0, -0.9, 4.0, 1.8, 1.6, 0.3])
+    db = GTDatabase.build([src], min_points=5, ground_window=5.0)
+    assert db.ground == pytest.approx([-1.7])
+    cloud, none = _flat_scene(-0.7, seed=1)  # a street 1 m higher where the object lands
+    assert local_ground(cloud, np.array([[20.0, 5.0], [100.0, 0.0]]), 5.0)[0] == pytest.approx(-0.7)
+    assert np.isnan(local_ground(cloud, np.array([[100.0, 0.0]]), 5.0)[0])
+    rng = np.random.default_rng(0)
+    pts, out = gt_sample(cloud, none, db, ("Vehicle",), (1,), rng, ground_window=5.0)
+    assert out.boxes[0, 2] == pytest.approx(0.1)  # -0.9 + 1.0: 0.8 m above the new ground
+    added = pts[len(cloud):]
+    assert added[:, 2].min() == pytest.approx(-0.7 + 0.8 - 0.8 * 0.98, abs=0.02)
+    # SECOND's paste (no window) keeps the original height, buried in the higher street
+    pts, out = gt_sample(cloud, none, db, ("Vehicle",), (1,), np.random.default_rng(0))
+    assert out.boxes[0, 2] == pytest.approx(-0.9)

@@ -6,7 +6,11 @@ Each transform takes a cloud ``float32 (N, C)`` (x, y, z first), its ``Boxes`` (
 :class:`GTDatabase` (SECOND / PV-RCNN ground-truth sampling) holds the points of every labelled
 object of the training set with at least ``min_points`` points; :func:`gt_sample` pastes random
 database objects that do not overlap (BEV) any box of the frame, after removing the frame's
-points inside them.
+points inside them. With a ``ground_window`` (``AugmentConfig.ground_aligned``) a pasted object is
+moved vertically so that it keeps the height above the local ground (the lowest point within the
+window, :func:`local_ground`) it had in its own frame: SECOND pastes at the original z, which on
+sloped streets leaves objects floating or buried (OpenPCDet's KITTI road-plane option fixes the
+same thing with fitted planes).
 """
 
 from __future__ import annotations
@@ -29,20 +33,24 @@ class GTDatabase:
         classes: ``str (D,)``.
         points: ``float32 (Q, C)`` their points, concatenated.
         indptr: ``int64 (D + 1,)`` object ``k`` owns ``points[indptr[k]:indptr[k + 1]]``.
+        ground: ``float64 (D,)`` local ground height under each object in its own frame (NaN:
+            not measured or no point in reach).
     """
 
     boxes: np.ndarray
     classes: np.ndarray
     points: np.ndarray
     indptr: np.ndarray
+    ground: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.boxes.shape[0]
 
     @staticmethod
-    def build(samples, min_points: int = 5) -> "GTDatabase":
-        """From ``(cloud (N, C), Boxes)`` pairs."""
-        boxes, classes, pts, counts = [], [], [], []
+    def build(samples, min_points: int = 5, ground_window: float | None = None) -> "GTDatabase":
+        """From ``(cloud (N, C), Boxes)`` pairs; ``ground_window`` (m): also record each object's
+        local ground height (:func:`local_ground`)."""
+        boxes, classes, pts, counts, ground = [], [], [], [], []
         ncol = 3
         for cloud, b in samples:
             ncol = cloud.shape[1]
@@ -50,17 +58,38 @@ class GTDatabase:
                 continue
             indptr, idx = point_indices_in_boxes(cloud, b.boxes)
             n = np.diff(indptr)
-            for k in np.flatnonzero(n >= min_points):
+            keep = np.flatnonzero(n >= min_points)
+            if ground_window is not None and len(keep):
+                ground.append(local_ground(cloud, b.boxes[keep, :2], ground_window))
+            for k in keep:
                 boxes.append(b.boxes[k])
                 classes.append(b.classes[k])
                 pts.append(cloud[idx[indptr[k]:indptr[k + 1]]])
                 counts.append(n[k])
         indptr = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=indptr[1:])
+        g = None
+        if ground_window is not None:
+            g = np.concatenate(ground) if ground else np.zeros(0)
         return GTDatabase(np.asarray(boxes, np.float64).reshape(-1, 7),
                           np.asarray(classes, "<U10"),
                           np.concatenate(pts).astype(np.float32) if pts else np.zeros((0, ncol), np.float32),
-                          indptr)
+                          indptr, g)
+
+
+def local_ground(cloud: np.ndarray, xy: np.ndarray, window: float) -> np.ndarray:
+    """``float64 (K,)`` lowest point z of ``cloud`` within the ``window`` m square around each of
+    ``xy (K, 2)`` (the detector's local-ground definition, ``DetectorConfig.ground_window``);
+    NaN where no point is in reach."""
+    out = np.full(len(xy), np.nan)
+    if len(cloud) == 0:
+        return out
+    h = window / 2
+    for k, (x, y) in enumerate(np.asarray(xy, np.float64)):
+        m = (np.abs(cloud[:, 0] - x) <= h) & (np.abs(cloud[:, 1] - y) <= h)
+        if m.any():
+            out[k] = float(cloud[m, 2].min())
+    return out
 
 
 def _standup_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -87,8 +116,10 @@ def inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 
 def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[str, ...],
-              counts: tuple[int, ...], rng: np.random.Generator) -> tuple[np.ndarray, Boxes]:
-    """Fill the frame up to ``counts[c]`` objects of class ``classes[c]`` from ``db``."""
+              counts: tuple[int, ...], rng: np.random.Generator,
+              ground_window: float | None = None) -> tuple[np.ndarray, Boxes]:
+    """Fill the frame up to ``counts[c]`` objects of class ``classes[c]`` from ``db``; with
+    ``ground_window`` (and ``db.ground``) each keeps its height above the local ground."""
     if len(db) == 0:
         return cloud, boxes
     picks = []
@@ -113,10 +144,19 @@ def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[st
     if not accepted:
         return cloud, boxes
     acc = cand[accepted]
-    inside = inside_any(cloud, db.boxes[acc])
+    new_boxes = db.boxes[acc].copy()
+    inside = inside_any(cloud, new_boxes)
+    cloud = cloud[~inside]
     new_pts = [db.points[db.indptr[k]:db.indptr[k + 1]] for k in acc]
-    cloud = np.concatenate([cloud[~inside]] + new_pts, 0)
-    added = Boxes(db.boxes[acc], db.classes[acc], num_points=np.diff(db.indptr)[acc],
+    if ground_window is not None and db.ground is not None:
+        dz = local_ground(cloud, new_boxes[:, :2], ground_window) - db.ground[acc]
+        dz = np.where(np.isfinite(dz), dz, 0.0)
+        new_boxes[:, 2] += dz
+        new_pts = [p.copy() for p in new_pts]
+        for p, d in zip(new_pts, dz):
+            p[:, 2] += np.float32(d)
+    cloud = np.concatenate([cloud] + new_pts, 0)
+    added = Boxes(new_boxes, db.classes[acc], num_points=np.diff(db.indptr)[acc],
                   frame=boxes.frame)
     return cloud, Boxes.concatenate([boxes, added])
 
@@ -148,8 +188,11 @@ def global_augment(cloud: np.ndarray, boxes: Boxes, cfg: AugmentConfig,
 
 
 def augment(cloud: np.ndarray, boxes: Boxes, cfg: AugmentConfig, db: GTDatabase | None,
-            classes: tuple[str, ...], rng: np.random.Generator) -> tuple[np.ndarray, Boxes]:
-    """GT sampling (when ``db`` is given and enabled) then the global transforms."""
+            classes: tuple[str, ...], rng: np.random.Generator,
+            ground_window: float | None = None) -> tuple[np.ndarray, Boxes]:
+    """GT sampling (when ``db`` is given and enabled; ground-aligned with ``ground_window`` when
+    ``cfg.ground_aligned``) then the global transforms."""
     if cfg.gt_sampling and db is not None:
-        cloud, boxes = gt_sample(cloud, boxes, db, classes, cfg.sample_counts, rng)
+        gw = ground_window if cfg.ground_aligned else None
+        cloud, boxes = gt_sample(cloud, boxes, db, classes, cfg.sample_counts, rng, gw)
     return global_augment(cloud, boxes, cfg, rng)

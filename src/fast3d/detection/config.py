@@ -138,6 +138,13 @@ class AugmentConfig:
     """objects per class a frame is filled up to by GT sampling."""
     min_points: int = 5
     """fewest points an object needs to enter the database."""
+    ground_aligned: bool = True
+    """move each pasted object vertically so it keeps its height above the local ground (lowest
+    point within ``DetectorConfig.ground_window``) of the frame it came from. SECOND pastes at
+    the original z; the kitti-like streets slope by up to 1 m, so pasted objects floated or were
+    buried against the center head's local-ground height target (measured before: Pedestrian z
+    error +0.26 m mean on kitti-like val, +0.10 m on the training frames themselves, strict AP
+    7.8 at loose 84.8). ``False``: SECOND's paste at the original height."""
     flip: bool = True
     """random mirror about the x axis (y -> -y), probability 0.5."""
     rotation: float = math.pi / 4

@@ -106,7 +106,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
     if not prepared or not any(len(b) for _, b in prepared):
         raise ConfigError(f"{out_dir}: no training sample has a box inside the grid / field of view")
     cfg = replace(cfg, detector=resolve_anchors(cfg.detector, [b for _, b in prepared]))
-    db = GTDatabase.build(prepared, cfg.augment.min_points) if cfg.augment.gt_sampling else None
+    gw = cfg.detector.ground_window if cfg.augment.ground_aligned else None
+    db = GTDatabase.build(prepared, cfg.augment.min_points, gw) if cfg.augment.gt_sampling else None
 
     torch.manual_seed(cfg.seed)
     model = PillarDetector(cfg.detector).to(dev)
@@ -137,7 +138,7 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         for idx in batches:
             clouds, boxes = [], []
             for i in idx:
-                cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng)
+                cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng, gw)
                 clouds.append(crop_points(cloud, grid, None))
                 boxes.append(crop_boxes(b, grid, None))
             losses = model.loss(clouds, boxes)
