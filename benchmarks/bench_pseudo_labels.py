@@ -73,12 +73,17 @@ def icp_flows(frames, name: str, cache: Path | None):
 
 
 def model_detections(run_dir: str, frames, name: str, cache: Path | None):
-    """Three-scale TTA detections of a trained built-in detector, all scores kept (Sec. 3.1)."""
+    """Three-scale TTA detections of a trained built-in detector (Sec. 3.1; scores calibrated by
+    the run's ``calibration.json``), all scores kept: ``TTAConfig()`` with ``score_threshold=0``.
+    The pipeline thresholds at 0.8 itself, and greedy NMS processes every box >= 0.8 before any
+    lower one, so the >= 0.8 set equals that of ``TTAConfig()``'s own 0.8 threshold."""
     from dataclasses import replace
 
     from fast3d.detection import TTAConfig, detect_tta, load_detector
 
     def make():
+        import torch
+        torch.set_num_threads(1)
         det = load_detector(run_dir, device="cpu")
         return detect_tta(det, frames, replace(TTAConfig(), score_threshold=0.0))
     return _cached(cache, f"dets_{Path(run_dir).name}_{name}", make)
@@ -91,9 +96,24 @@ BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor
 BEFORE_STAGES = ("recovered (before)", "completed (before)")
 
 
-def _before(frames, flows, dets):
+def refinement_config(changes: list[str]) -> PseudoLabelConfig:
+    """``PseudoLabelConfig()`` with ``FIELD=VALUE`` changes of its refinement (values parsed as
+    Python literals, else kept as strings)."""
+    import ast
     from dataclasses import replace
+    kw = {}
+    for item in changes:
+        key, _, val = item.partition("=")
+        try:
+            kw[key] = ast.literal_eval(val)
+        except (ValueError, SyntaxError):
+            kw[key] = val
     cfg = PseudoLabelConfig()
+    return replace(cfg, refinement=replace(cfg.refinement, **kw))
+
+
+def _before(frames, flows, dets, cfg):
+    from dataclasses import replace
     cfg = replace(cfg, refinement=replace(cfg.refinement, **BEFORE))
     out = generate_pseudo_labels(frames, dets, flows, cfg)
     return {BEFORE_STAGES[0]: out["recovered"], BEFORE_STAGES[1]: out["completed"]}
@@ -118,7 +138,7 @@ def evaluate(seqs, dets_per_seq, cfg=PseudoLabelConfig(), baseline: bool = False
         if baseline:
             out.update(_kalman(frames, flows, out["thresholded"], cfg))
         if before:
-            out.update(_before(frames, flows, dets))
+            out.update(_before(frames, flows, dets, cfg))
         for s in names:
             per_stage[s] += out[s]
         gts += [f.boxes for f in frames]
@@ -226,7 +246,10 @@ def main() -> None:
     ap.add_argument("--before", action="store_true",
                     help="also the recovered / completed stages under the rules before 2026-12-12")
     ap.add_argument("--cache", type=Path, default=None, help="cache simulated data and ICP flow")
+    ap.add_argument("--refine", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="RefinementConfig fields to change, e.g. size_rank=common_box")
     args = ap.parse_args()
+    cfg = refinement_config(args.refine)
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
@@ -242,14 +265,16 @@ def main() -> None:
                                       args.cache) for i, (fr, _) in enumerate(use)] if args.model
                     else [noisy_detections([f.boxes for f in fr], NOISE, seed=100 * ns + i)
                           for i, (fr, _) in enumerate(use)])
-            q, secs, nfr = evaluate(use, dets, baseline=args.baseline, before=args.before)
+            q, secs, nfr = evaluate(use, dets, cfg, baseline=args.baseline, before=args.before)
             src = f"detector {args.model}" if args.model else f"noise seed {ns}"
             title = (f"{args.preset}: {len(use)} sequences x {args.frames} frames, {flow} flow, "
                      f"{src} (P / R / AP %, 3-D IoU 0.7 / 0.5 / 0.5, 0-75 m, +-60 deg)")
-            reports.append(table(q, title) + "\n\n" + goals(q))
+            loose = {**q["loose"], "thresholded": q["loose"]["thresholded"]}
+            reports.append(table(q, title) + "\n\n" + table(loose, title.replace(
+                "0.7 / 0.5 / 0.5", "0.5 / 0.25 / 0.25 (loose)")) + "\n\n" + goals(q))
             print(reports[-1], "\n", flush=True)
             if ns == 0:
-                fps, fps_cpu = speed(use, dets)
+                fps, fps_cpu = speed(use, dets, cfg)
                 print(f"speed ({flow} flow): tracker + refinement on one core: {fps_cpu:.0f} "
                       f"frames/s of CPU time, {fps:.0f} frames/s wall clock (goal >= 100); "
                       f"whole pipeline incl. per-stage export {nfr / secs:.0f} frames/s wall "
@@ -272,7 +297,8 @@ def kitti(args, noise: NoiseConfig) -> None:
     frames = [seq.frame(i) for i in range(len(seq))]
     flows = icp_flows(frames, "kitti_0000", args.cache)
     dets = [noisy_detections([f.boxes for f in frames], noise, seed=s) for s in range(10)]
-    q, _, _ = evaluate([(frames, flows)] * 10, dets, before=args.before)
+    q, _, _ = evaluate([(frames, flows)] * 10, dets, refinement_config(args.refine),
+                       before=args.before)
     print(table(q, f"KITTI tracking 0000 (real, {len(frames)} frames), ICP flow, GT -> noisy "
                    "detections, 10 noise draws pooled"))
     print(goals(q))
