@@ -17,6 +17,11 @@ Usage::
 
     .venv/bin/python benchmarks/bench_pseudo_labels.py --sequences 4 --frames 100 --flow gt icp \
         --icp-sequences 2 --kitti --cache /tmp/fast3d_bench_pl
+    # the source model's three-scale TTA detections instead of degraded ground truth (cached):
+    .venv/bin/python benchmarks/bench_pseudo_labels.py --model /tmp/s2/runs/full16-SO-center \
+        --flow gt icp --cache /tmp/fast3d_bench_pl
+    # one refinement setting changed, e.g. the paper's recovery tails:
+    ... --refine recovery_tail=keep
 """
 
 from __future__ import annotations
