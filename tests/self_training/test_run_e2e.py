@@ -97,3 +97,36 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     from fast3d.errors import ConfigError
     with pytest.raises(ConfigError, match="different config"):
         R.run_main(replace(_cfg(), seed=5), out, log=lines.append, progress=False)
+
+
+def test_run_with_imported_models(tmp_path, patched, monkeypatch):
+    """A user's trained source model (and FS model) replace the trained ones; the source model
+    is calibrated on the source val split inside the run, not in the user's folder."""
+    from fast3d.detection import train_detector
+    from fast3d.detection.calibration import FILE
+    from fast3d.simulator import simulate_dataset
+    from fast3d.detection import DatasetSamples
+    data = simulate_dataset("kitti-like", tmp_path / "src", sequences=1, frames=4, seed=3)
+    user = train_detector(DatasetSamples(data), TINY, tmp_path / "user_model", progress=False)
+    sim = SimulationConfig(source_train_sequences=0, source_val_sequences=1, target_train_sequences=1,
+                           target_val_sequences=1, frames=6)
+    cfg = RunConfig(preset="test", simulation=sim, self_training=SelfTrainingConfig(max_cycles=1, epochs_per_cycle=1),
+                    methods=(replace(FAST3D, tta=False, flow="zero"),), device="cpu",
+                    source_model=str(user), fully_supervised_model=str(user))
+    real_train = S.train
+
+    def no_so_fs(samples, n, c, out_dir, *a, **k):
+        assert "/so/" not in str(out_dir) and "/fs/" not in str(out_dir)
+        return real_train(samples, n, c, out_dir, *a, **k)
+    monkeypatch.setattr(S, "train", no_so_fs)
+    out = tmp_path / "run"
+    R.run_main(cfg, out, log=lambda m: None, progress=False)
+    res = json.loads((out / "report/results.json").read_text())
+    assert set(res["detectors"]["center"]["methods"]) == {"SO", "FAST3D", "FS"}
+    assert (out / "center/so/train/model" / FILE).is_file() and not (user / FILE).exists()
+    # the re-trained model keeps the source model's calibration
+    assert (out / "center/fast3d/cycle1/train/model" / FILE).is_file()
+    from fast3d.errors import Fast3DError
+    with pytest.raises(Fast3DError, match="center-head model, the run.s detector is anchor"):
+        bad = replace(cfg, detector_heads=("anchor",))
+        R.run_main(bad, tmp_path / "run2", log=lambda m: None, progress=False)

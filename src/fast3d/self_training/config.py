@@ -132,6 +132,14 @@ class RunConfig:
     """the self-training cycles"""
     methods: tuple[MethodConfig, ...] = (FAST3D,)
     """self-training methods; the first must be FAST3D (the row of Table 1)"""
+    source_model: str | None = None
+    """run folder of an already trained source-only model (``fast3d train`` on labelled source
+    data) used instead of training one: copied into the run, its head must be the single entry
+    of ``detector_heads``. Users bring their own source model this way (Sec. 3.1: the detector is
+    not modified); ``None``: train it from the simulated source data"""
+    fully_supervised_model: str | None = None
+    """run folder of a model trained on labelled *target* data, copied in and evaluated as the
+    FS bound instead of training one on the target training split (``None``: train it)"""
     fully_supervised: bool = True
     """train FS on the target training sequences' ground truth (upper bound, Sec. 4.1)"""
     statistical_normalization: bool = False
@@ -163,6 +171,9 @@ class RunConfig:
                 raise ConfigError(f"run: unknown detector head {h!r} (center, anchor)")
         if not self.detector_heads:
             raise ConfigError("run: detector_heads must name at least one detector")
+        if (self.source_model or self.fully_supervised_model) and len(self.detector_heads) != 1:
+            raise ConfigError("run: source_model / fully_supervised_model need exactly one entry "
+                              "in detector_heads")
 
 
 def _quick() -> RunConfig:

@@ -147,6 +147,25 @@ class Run:
             samples, n, cfg, d / "model", self.cfg.device, init_from, self.progress).relative_to(self.out))})
         return self.out / res["model"]
 
+    def import_stage(self, name: str, source: str, head: str) -> Path:
+        """Copy a trained model's run folder (config, checkpoint, log) into ``<name>/model``."""
+        def work(d: Path):
+            import shutil
+
+            from ..detection.checkpoint import CHECKPOINT, CONFIG, LOG, load_checkpoint, read_run_config
+            src = Path(source)
+            cfg = read_run_config(src)  # one-line DataError when it is not a run folder
+            load_checkpoint(src)
+            if cfg.detector.head != head:
+                raise Fast3DError(f"{src}: a {cfg.detector.head}-head model, the run's detector is {head}")
+            dst = d / "model"
+            dst.mkdir(parents=True, exist_ok=True)
+            for f in (CONFIG, CHECKPOINT, LOG):
+                if (src / f).is_file():
+                    shutil.copyfile(src / f, dst / f)
+            return {"model": str(dst.relative_to(self.out)), "imported_from": str(src.resolve())}
+        return self.out / self.store.run(name, work)["model"]
+
     def eval_stage(self, name: str, model: Path) -> dict:
         from ..detection import load_detector
 
@@ -257,8 +276,11 @@ class Run:
 
     def detector(self, head: str) -> dict:
         cfg = self.train_cfg(head)
-        samples, n = self.samples("source_train")
-        so = self.train_stage(f"{head}/so/train", samples, n, cfg)
+        if self.cfg.source_model:
+            so = self.import_stage(f"{head}/so/train", self.cfg.source_model, head)
+        else:
+            samples, n = self.samples("source_train")
+            so = self.train_stage(f"{head}/so/train", samples, n, cfg)
         if self.cfg.calibrate and self.cfg.simulation.source_val_sequences:
             self.calibrate_stage(f"{head}/so/calibrate", so)
         methods: dict = {"SO": {"metrics": self.eval_stage(f"{head}/so/eval", so)}}
@@ -270,7 +292,10 @@ class Run:
             methods[m.name] = self.self_training(head, m, so)
         if self.cfg.fully_supervised:
             samples, n = self.samples("target_train")
-            fs = self.train_stage(f"{head}/fs/train", samples, n, cfg)
+            if self.cfg.fully_supervised_model:
+                fs = self.import_stage(f"{head}/fs/train", self.cfg.fully_supervised_model, head)
+            else:
+                fs = self.train_stage(f"{head}/fs/train", samples, n, cfg)
             methods["FS"] = {"metrics": self.eval_stage(f"{head}/fs/eval", fs)}
             self.log(f"[{head}] FS: Vehicle AP_3D@0.7 {_fmt(methods['FS']['metrics'], 'Vehicle')}")
         if self.cfg.statistical_normalization:
