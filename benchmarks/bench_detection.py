@@ -6,6 +6,8 @@ Steps (each reuses what an earlier run left in ``--work``):
 2. train source-only (SO) models on kitti-like train (each ``--heads``) and a fully supervised
    (FS) center model on waymo-like train;
 3. detect kitti-like val and waymo-like val (SO, SO + three-scale TTA, FS), timing each;
+   (source-only models first get their score calibration fitted on held-out labelled source
+   frames, ``kitti-like-calib``; the "raw scores" row repeats TTA without it);
 4. score with :func:`fast3d.evaluation.evaluate_sequences` (Waymo protocol, front view +-45 deg,
    0-75 m, LEVEL_1) and the Vehicle recall at IoU_3D 0.7 among detections with score >= 0.8
    (with and without TTA, Sec. 3.1).
@@ -30,8 +32,8 @@ import numpy as np
 import torch
 
 from fast3d.data import open_dataset
-from fast3d.detection import (DatasetSamples, TTAConfig, detect_tta, load_config, load_detector,
-                              train_detector, with_head)
+from fast3d.detection import (DatasetSamples, TTAConfig, calibrate_run, detect_tta, load_calibration,
+                              load_config, load_detector, train_detector, with_head)
 from fast3d.evaluation import evaluate_sequences
 from fast3d.geometry import iou_3d
 
@@ -50,6 +52,12 @@ def simulate(work: Path) -> dict[str, Path]:
             if not (path / "dataset.json").is_file():
                 simulate_dataset(preset, path, sequences=seqs, frames=frames, seed=seed)
             out[f"{preset}-{split}"] = path
+    # held-out labelled source frames the source models' scores are calibrated on (never
+    # evaluated on; calibration does not change AP, only what the 0.8 threshold keeps)
+    path = work / "kitti-like-calib"
+    if not (path / "dataset.json").is_file():
+        simulate_dataset("kitti-like", path, sequences=4, frames=10, seed=250)
+    out["kitti-like-calib"] = path
     return out
 
 
@@ -160,6 +168,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write all figures here")
     ap.add_argument("--skip-fs", action="store_true",
                     help="source-only models only (no FS-center on waymo-like train)")
+    ap.add_argument("--no-calibration", action="store_true",
+                    help="keep the source models' raw scores (no calibration on kitti-like-calib)")
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed table (1 and 2 threads), on kitti-like train frames")
     args = ap.parse_args()
@@ -193,12 +203,18 @@ def main() -> None:
     for name, split, c in models:
         run = args.work / "runs" / f"{args.preset}-{name}"
         report[name] = {"train": train(data[split], c, run, args.device), "load": load()}
+        if name.startswith("SO") and not args.no_calibration:
+            cal = calibrate_run(run, DatasetSamples(data["kitti-like-calib"]), device=args.device)
+            report[name]["calibration"] = {k: list(v) for k, v in cal.params.items()}
         det = load_detector(run, device=args.device)
         evals = [("kitti-like val", frames_k, gt_k, None)] if name.startswith("SO") else []
         evals.append(("waymo-like val", frames_w, gt_w, None))
         if name.startswith("SO"):
             evals.append(("waymo-like val +TTA", frames_w, gt_w, TTAConfig()))
+            if det.calibration is not None:
+                evals.append(("waymo-like val +TTA, raw scores", frames_w, gt_w, TTAConfig()))
         for label, frames, gt, tta in evals:
+            det.calibration = None if "raw scores" in label else load_calibration(run)
             pred, spf = run_detector(det, frames, tta)
             res = evaluate_sequences(gt, pred)
             rec = {"s_per_frame": spf, "ap3d_strict": ap_table(res), "ap3d_loose": ap_table(res, "3d", "loose"),
