@@ -130,3 +130,20 @@ def test_run_with_imported_models(tmp_path, patched, monkeypatch):
     with pytest.raises(Fast3DError, match="center-head model, the run.s detector is anchor"):
         bad = replace(cfg, detector_heads=("anchor",))
         R.run_main(bad, tmp_path / "run2", log=lambda m: None, progress=False)
+
+
+@pytest.mark.parametrize("when", ["first", "all"])
+def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeypatch, when):
+    calls = []
+    patched_detect = R.Run.detect_stage
+
+    def recording(self, name, model, tta):
+        calls.append((name, tta))
+        return patched_detect(self, name, model, tta)
+    monkeypatch.setattr(R.Run, "detect_stage", recording)
+    cfg = replace(_cfg(), methods=(replace(FAST3D, flow="zero", tta_cycles=when),),
+                  self_training=SelfTrainingConfig(max_cycles=2, min_cycles=2, epochs_per_cycle=1),
+                  fully_supervised=False)
+    R.run_main(cfg, tmp_path / "run", log=lambda m: None, progress=False)
+    assert calls[0] == ("center/so/detect_tta", True)
+    assert calls[1] == ("center/fast3d/cycle2/detect", when == "all")

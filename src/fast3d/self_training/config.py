@@ -97,6 +97,13 @@ class MethodConfig:
     ``kalman``: AB3DMOT-style Kalman tracker + the same refinement"""
     tta: bool = True
     """three-scale test-time augmentation (0.8, 1.0, 1.2; Sec. 3.1); off: one scale"""
+    tta_cycles: Literal["first", "all"] = "first"
+    """where TTA runs: ``first``: on the source model only, as Sec. 3.1 states ("we feed
+    Phi_src with three scales") to overcome the source size bias; ``all``: in every cycle. With
+    ``all``, measured (center head, imported ``full`` source model, benchmarks/results/run.md):
+    the cycle-1 model's TTA boxes were already target-sized, the 1/0.8 back-scaled ones won the
+    size correction, and box sizes inflated cycle over cycle (cycle 2: length +0.55 m, height
+    +0.39 m; Vehicle AP_3D@0.7 23.2 -> 0.6)"""
     flow: FlowName = "icp"
     """scene-flow estimator (``zero``: no motion, the ablation of flow)"""
     recovery: bool = True

@@ -231,7 +231,8 @@ class Run:
             if cycle == 1:
                 det = self.detect_stage(f"{head}/so/detect_{'tta' if method.tta else '1x'}", model, method.tta)
             else:
-                det = self.detect_stage(f"{base}/cycle{cycle}/detect", model, method.tta)
+                det = self.detect_stage(f"{base}/cycle{cycle}/detect", model,
+                                        method.tta and method.tta_cycles == "all")
             labels, res = self.labels_stage(f"{base}/cycle{cycle}/labels", det, method)
             stages = res.get("stages") or list(res.get("quality", {}))
             quality[f"cycle{cycle}"] = self.quality(f"{base}/cycle{cycle}/labels", stages)
