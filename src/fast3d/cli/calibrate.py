@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .torch_args import add_torch_arguments, apply_threads
+
 HELP = ("calibrate a trained model's scores on held-out labelled source data, so that the 0.8 "
         "pseudo-label threshold (Sec. 3.1) means 80 %% hits")
 
@@ -16,15 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="count a hit at the strict IoU set (0.7 / 0.5 / 0.5) instead of the "
                              "loose one (0.5 / 0.25 / 0.25)")
     parser.add_argument("--every", type=int, default=1, help="use every N-th frame (default 1)")
-    parser.add_argument("--device", default="auto", help="auto (cuda if available), cpu or cuda")
-    parser.add_argument("--threads", type=int, help="CPU threads for torch")
+    add_torch_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_threads(args)
     from ..detection import CalibrationConfig, DatasetSamples, calibrate_run
 
     cfg = CalibrationConfig()

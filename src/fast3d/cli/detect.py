@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .torch_args import add_torch_arguments, apply_threads
+
 HELP = "detect objects in every frame of a dataset with a trained model (optional 3-scale TTA)"
 
 
@@ -19,10 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="score kept after TTA (default 0.8, Sec. 3.1)")
     parser.add_argument("--sequences", nargs="+", help="only these sequence ids")
     parser.add_argument("--batch-size", type=int, default=4, help="frames per forward pass")
-    parser.add_argument("--device", default="auto", help="auto (cuda if available), cpu or cuda")
-    parser.add_argument("--threads", type=int,
-                        help="CPU threads for torch (default: torch's choice, the core count; "
-                             "1 is faster on a machine shared with other jobs)")
+    add_torch_arguments(parser)
     parser.add_argument("--pcdet-pkl",
                         help="also write all detections as one OpenPCDet/ST3D pseudo-label pickle "
                              "(keys: the dataset's frame ids)")
@@ -32,10 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    import torch
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_threads(args)
 
     from tqdm import tqdm
 

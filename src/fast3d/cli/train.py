@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+
+from .torch_args import add_torch_arguments, apply_threads
 from dataclasses import replace
 
 HELP = "train a built-in 3-D detector (center or anchor head) on a dataset's labels or pseudo-labels"
@@ -20,10 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, help="override the config's epochs")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--every", type=int, default=1, help="use every N-th frame (default 1)")
-    parser.add_argument("--device", default="auto", help="auto (cuda if available), cpu or cuda")
-    parser.add_argument("--threads", type=int,
-                        help="CPU threads for torch (default: torch's choice, the core count; "
-                             "1 is faster on a machine shared with other jobs)")
+    add_torch_arguments(parser)
     parser.add_argument("--no-resume", action="store_true",
                         help="start afresh even if the run folder holds a checkpoint")
 
@@ -31,10 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    import torch
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_threads(args)
 
     from ..errors import ConfigError
     from ..detection import DatasetSamples, load_config, train_detector, with_head
