@@ -79,17 +79,12 @@ def calibrate_run(run_dir: str | Path, samples, cfg: CalibrationConfig | None = 
     Boxes)`` pairs of held-out *source* data, sensor frame) and save it as
     ``<run>/calibration.json``; later :func:`load_detector` calls apply it."""
     det = load_detector(run_dir, device=device, batch_size=batch_size, calibrated=False)
-    frames, gt = [], []
-    for f, b in samples:
-        frames.append(f)
-        gt.append(b)
-    if not frames:
+    pairs = list(samples)
+    if not pairs:
         from ..errors import ConfigError
         raise ConfigError(f"{run_dir}: no labelled frames to calibrate on")
-    pred = []
-    for i in range(0, len(frames), batch_size):
-        pred.extend(det.detect(frames[i:i + batch_size]))
-    cal = fit_calibration(pred, gt, cfg)
+    pred = det.detect([f for f, _ in pairs])  # batched by the detector
+    cal = fit_calibration(pred, [b for _, b in pairs], cfg)
     save_calibration(cal, run_dir)
     return cal
 
