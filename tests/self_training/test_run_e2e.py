@@ -46,10 +46,9 @@ def patched(monkeypatch):
     monkeypatch.setattr(R.Run, "train_cfg", lambda self, head: TINY)
     orig = R.Run.detect_stage
 
-    def detect_stage(self, name, model, tta):
-        self.store.run(name, lambda d: S.detect_split(_NoisyGT(), self.split("target_train"),
-                                                      d / "detections", None, False))
-        return self.out / name / "detections"
+    def detect_stage(self, name, model, tta, fit_labels=None):
+        return orig(self, name, model, False, fit_labels)  # noisy GT has no scaled versions
+    monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _NoisyGT())
     monkeypatch.setattr(R.Run, "detect_stage", detect_stage)
     yield
     monkeypatch.setattr(R.Run, "detect_stage", orig)
@@ -137,9 +136,9 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
     calls = []
     patched_detect = R.Run.detect_stage
 
-    def recording(self, name, model, tta):
+    def recording(self, name, model, tta, fit_labels=None):
         calls.append((name, tta))
-        return patched_detect(self, name, model, tta)
+        return patched_detect(self, name, model, tta, fit_labels)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
     cfg = replace(_cfg(), methods=(replace(FAST3D, flow="zero", tta_cycles=when),),
                   self_training=SelfTrainingConfig(max_cycles=2, min_cycles=2, epochs_per_cycle=1),
@@ -147,3 +146,28 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
     R.run_main(cfg, tmp_path / "run", log=lambda m: None, progress=False)
     assert calls[0] == ("center/so/detect_tta", True)
     assert calls[1] == ("center/fast3d/cycle2/detect", when == "all")
+
+
+@pytest.mark.parametrize("recalibrate", [True, False])
+def test_retrained_models_refit_their_calibration_on_their_pseudo_labels(tmp_path, patched, recalibrate):
+    """Cycle 2's detections come from the cycle-1 model with its calibration refitted against the
+    cycle-1 pseudo-labels (label-free), or inherited from the source model when switched off."""
+    from fast3d.detection.calibration import FILE
+    cfg = replace(_cfg(), methods=(replace(FAST3D, tta=False, flow="zero"),),
+                  self_training=SelfTrainingConfig(max_cycles=2, min_cycles=2, epochs_per_cycle=1,
+                                                   recalibrate=recalibrate),
+                  fully_supervised=False)
+    out = tmp_path / "run"
+    R.run_main(cfg, out, log=lambda m: None, progress=False)
+    store = R.StageStore(out)
+    res = store.result("center/fast3d/cycle2/detect")
+    if res is None:  # the tiny model had no pseudo-labels for a second cycle
+        pytest.skip("no cycle 2 on the tiny data")
+    model = out / "center/fast3d/cycle1/train/model"
+    raw = sorted((out / "center/fast3d/cycle2/detect/raw").glob("*.npz"))
+    if recalibrate:
+        assert "calibration" in res and raw and (model / FILE).is_file()
+        saved = json.loads((model / FILE).read_text())["classes"]
+        assert {k: [v["a"], v["b"]] for k, v in saved.items()} == res["calibration"]["params"]
+    else:
+        assert "calibration" not in res and not raw

@@ -1,5 +1,7 @@
 import json
 
+import yaml
+
 import pytest
 
 from fast3d.errors import ConfigError, DataError
@@ -54,3 +56,30 @@ def test_config_guard(tmp_path):
     with pytest.raises(ConfigError, match="seed"):
         store.check_config({"preset": "quick", "seed": 1})
     store.check_config({"preset": "quick", "seed": 1}, ignore=("seed",))
+
+
+def test_config_extension(tmp_path):
+    store = StageStore(tmp_path)
+    grow = {"methods": lambda old, new: set(old) <= set(new)}
+    assert store.check_config({"seed": 0, "methods": ["a"], "device": "cpu"}) == []
+    # a run may be extended by a key whose rule accepts the change; the file takes the new value
+    assert store.check_config({"seed": 0, "methods": ["a", "b"], "device": "cuda"},
+                              ignore=("device",), extends=grow) == ["methods"]
+    saved = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert saved["methods"] == ["a", "b"] and saved["device"] == "cpu"
+    assert store.check_config({"seed": 0, "methods": ["a", "b"], "device": "cpu"}, extends=grow) == []
+    with pytest.raises(ConfigError, match="methods"):  # dropping a method the rule refuses
+        store.check_config({"seed": 0, "methods": ["b"], "device": "cpu"}, extends=grow)
+    with pytest.raises(ConfigError, match="seed"):  # keys outside ``extends`` still refuse
+        store.check_config({"seed": 1, "methods": ["a", "b"], "device": "cpu"}, extends=grow)
+
+
+def test_methods_may_only_grow():
+    from fast3d.self_training.config import BASELINES, FAST3D, config_to_dict
+    from fast3d.self_training.run import EXTENDS
+    one = [config_to_dict(FAST3D)]
+    more = one + [config_to_dict(m) for m in BASELINES]
+    assert EXTENDS["methods"](one, more)
+    assert not EXTENDS["methods"](more, one)  # a method of the finished run was dropped
+    changed = [dict(one[0], recovery=False)] + more[1:]
+    assert not EXTENDS["methods"](more, changed)  # FAST3D's finished stages would be stale

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .torch_args import add_torch_arguments, apply_threads
+
 HELP = "run the whole benchmark: source only, FAST3D self-training, baselines, report (resumable)"
 
 
@@ -16,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(e.g. 'simulation: {source_train_sequences: 24}')")
     parser.add_argument("--out", default=None, help="run folder (default: runs/<preset>); an "
                         "existing one is resumed where it stopped")
-    parser.add_argument("--device", default="auto", help="auto | cpu | cuda (default: auto)")
+    add_torch_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bars (log lines only)")
 
 
@@ -28,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from ..self_training.config import PRESETS, RunConfig, get_preset
     from ..self_training.run import run_main
 
+    apply_threads(args)
     cfg = get_preset(args.preset)
     if args.config:
         cfg = load_preset_file(args.config, RunConfig, PRESETS, args.preset)

@@ -68,6 +68,14 @@ class SelfTrainingConfig:
     """convergence rule (not in the paper, which says only "until convergence"): stop when the
     pseudo-labels of consecutive cycles agree with an F1 of at least this (unitless). It needs
     no target labels, which FAST3D may not use."""
+    recalibrate: bool = True
+    """refit each re-trained model's score calibration on the pseudo-labels it was trained on
+    before its detections are thresholded for the next cycle (not in the paper; label-free, see
+    :func:`fast3d.self_training.steps.self_calibrate`). Measured on the imported ``full`` source
+    model's run (benchmarks/results/run.md), cycle-1 model on the target training frames, 0.8
+    threshold, loose IoU: Vehicle recall 52.8 -> 58.5 % and Pedestrian 11.6 -> 20.5 % at the same
+    precision (99 / 100 %) against the inherited source calibration. ``False``: keep the source
+    model's calibration."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;
     naive self-training always uses ``thresholded``)"""

@@ -34,6 +34,21 @@ from . import steps as S
 SPLITS = ("source_train", "source_val", "target_train", "target_val")
 
 
+def _adds_methods(old, new) -> bool:
+    """``methods`` of a finished run may grow: each method it ran is still there unchanged (its
+    stages live under ``<head>/<slug of its name>/``, so new names only add stages)."""
+    by_name = {m.get("name"): m for m in new or []}
+    return all(by_name.get(m.get("name")) == m for m in old or [])
+
+
+#: run-config keys whose change only adds stages, so a finished run folder can be extended
+#: (e.g. the baselines and ablations added to a run that has FAST3D): key -> (old, new) -> ok
+EXTENDS = {"methods": _adds_methods,
+           "statistical_normalization": lambda old, new: True,
+           "fully_supervised": lambda old, new: True,
+           "bev_frames": lambda old, new: True}
+
+
 def _require() -> None:
     """Fail with one line if a package the run needs is not part of this install."""
     import importlib
@@ -177,13 +192,30 @@ class Run:
             return {"metrics": detection_metrics(gt, pred, self.cfg.eval_fov_deg)}
         return self.store.run(name, work)["metrics"]
 
-    def detect_stage(self, name: str, model: Path, tta: bool) -> Path:
-        from ..detection import TTAConfig, load_detector
+    def _detector(self, model: Path, calibrated: bool = True):
+        from ..detection import load_detector
+        return load_detector(model, self.cfg.device, calibrated=calibrated)
+
+    def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None) -> Path:
+        """Detections of the target training split; with ``fit_labels`` (the folder of the
+        pseudo-labels ``model`` was re-trained on) the model's calibration is refitted on them
+        first (:func:`.steps.self_calibrate`)."""
+        from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
         tcfg = TTAConfig(score_threshold=0.0) if tta else TTAConfig(scales=(1.0,), score_threshold=0.0)
-        self.store.run(name, lambda d: S.detect_split(load_detector(model, self.cfg.device),
-                                                      self.split("target_train"), d / "detections",
-                                                      tcfg, self.progress))
+        seqs = self.split("target_train")
+
+        def work(d: Path):
+            det = self._detector(model, calibrated=fit_labels is None)
+            if fit_labels is None:
+                return S.detect_split(det, seqs, d / "detections", tcfg, self.progress)
+            res = S.detect_split(det, seqs, d / "raw", tcfg, self.progress)
+            cal = S.self_calibrate(model, d / "raw", fit_labels, [q.sequence_id for q in seqs],
+                                   d / "detections")
+            self.log(f"[{name}] calibration refitted on the model's pseudo-labels: {cal['refit']}"
+                     + (f" (inherited: {cal['inherited']})" if cal["inherited"] else ""))
+            return {**res, "calibration": cal}
+        self.store.run(name, work)
         return self.out / name / "detections"
 
     def flow_dir(self, estimator: str) -> Path:
@@ -231,8 +263,11 @@ class Run:
             if cycle == 1:
                 det = self.detect_stage(f"{head}/so/detect_{'tta' if method.tta else '1x'}", model, method.tta)
             else:
+                prev = f"{base}/cycle{cycle - 1}/labels"
+                fit = (self.out / prev / self.store.result(prev)["final_stage"]
+                       if st.recalibrate else None)
                 det = self.detect_stage(f"{base}/cycle{cycle}/detect", model,
-                                        method.tta and method.tta_cycles == "all")
+                                        method.tta and method.tta_cycles == "all", fit)
             labels, res = self.labels_stage(f"{base}/cycle{cycle}/labels", det, method)
             stages = res.get("stages") or list(res.get("quality", {}))
             quality[f"cycle{cycle}"] = self.quality(f"{base}/cycle{cycle}/labels", stages)
@@ -341,7 +376,9 @@ def run_main(cfg: RunConfig, out: str | Path, log: Callable[[str], None] = print
     t0 = time.perf_counter()
     run = Run(cfg, Path(out), log, progress)
     # where it runs does not change what it computes: the device may differ on resume
-    run.store.check_config(config_to_dict(cfg), ignore=("device",))
+    extended = run.store.check_config(config_to_dict(cfg), ignore=("device",), extends=EXTENDS)
+    if extended:
+        run.log(f"extending the run folder by {extended}: finished stages are kept")
     run.log(f"fast3d run: preset {cfg.preset}, output {run.out}")
     run.simulate()
     results = {"preset": cfg.preset, "detectors": {}, "notes": [], "machine": machine()}

@@ -99,25 +99,38 @@ class StageStore:
         self.log(f"[{name}] finished in {sec:.1f} s")
         return json.loads((out / "done.json").read_text())["result"]
 
-    def check_config(self, cfg_dict: dict, ignore: tuple[str, ...] = ()) -> None:
+    def check_config(self, cfg_dict: dict, ignore: tuple[str, ...] = (),
+                     extends: dict[str, Callable[[object, object], bool]] | None = None) -> list[str]:
         """Save the resolved run config, or refuse to resume a folder made with another one.
 
         Top-level keys in ``ignore`` (e.g. the device) may differ on resume; the file keeps the
-        first invocation's values.
+        first invocation's values. A key in ``extends`` may differ when ``extends[key](old, new)``
+        says the new value only *adds* stages (e.g. more methods): every finished stage stays
+        valid, so the run resumes and the file is rewritten with the new config.
+
+        Returns:
+            the keys by which the run was extended (empty for a new or an unchanged run).
         """
         path = self.root / CONFIG_NAME
         text = "# fast3d run: resolved config (schema_version 1)\n" + \
             yaml.safe_dump({"schema_version": 1, **cfg_dict}, sort_keys=False)
-        if path.is_file():
-            try:
-                old = yaml.safe_load(path.read_text()) or {}
-            except yaml.YAMLError:
-                raise DataError(path, "unreadable run config; remove the folder or pick another --out") from None
-            old.pop("schema_version", None)
-            diff = sorted(k for k in set(old) | set(cfg_dict)
-                          if k not in ignore and old.get(k) != cfg_dict.get(k))
-            if diff:
-                raise ConfigError(f"{self.root}: this run folder was started with a different config "
-                                  f"(differs in {diff}); resume with the same preset or use a new --out")
-            return
-        atomic_write_text(path, text)
+        if not path.is_file():
+            atomic_write_text(path, text)
+            return []
+        try:
+            old = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError:
+            raise DataError(path, "unreadable run config; remove the folder or pick another --out") from None
+        old.pop("schema_version", None)
+        extends = extends or {}
+        diff = sorted(k for k in set(old) | set(cfg_dict)
+                      if k not in ignore and old.get(k) != cfg_dict.get(k))
+        refused = [k for k in diff if k not in extends or not extends[k](old.get(k), cfg_dict.get(k))]
+        if refused:
+            raise ConfigError(f"{self.root}: this run folder was started with a different config "
+                              f"(differs in {refused}); resume with the same preset or use a new --out")
+        if diff:
+            kept = {k: old[k] for k in ignore if k in old}  # the first invocation's values
+            atomic_write_text(path, "# fast3d run: resolved config (schema_version 1)\n" + yaml.safe_dump(
+                {"schema_version": 1, **cfg_dict, **kept}, sort_keys=False))
+        return diff

@@ -52,6 +52,39 @@ def detect_split(detector, sequences, out_dir: Path, tta, progress: bool = True)
     return {"sequences": len(sequences), "boxes": int(boxes)}
 
 
+def self_calibrate(model_dir: Path, raw_dir: Path, label_dir: Path, sequence_ids: list[str],
+                   out_dir: Path) -> dict:
+    """Refit a re-trained model's score calibration on the pseudo-labels it was trained on.
+
+    Not in the paper (whose detectors are calibrated enough for its 0.8): a re-trained model
+    inherits the source model's Platt scaling (:func:`train`), fitted on labelled source frames,
+    but its raw scores have moved; measured (``benchmarks/results/run.md``) the inherited map
+    kept too few boxes (quick preset: 44 in cycle 2). This refit counts a detection as a hit when
+    it matches one of the model's own training pseudo-labels (loose 3-D IoU, the pseudo-labelling
+    field of view), so it needs no target labels and no source data. A class with too few hits
+    keeps the inherited map. Writes ``<model_dir>/calibration.json`` and the calibrated
+    detections of ``raw_dir`` into ``out_dir``.
+    """
+    from ..detection.calibration import (CalibrationConfig, ScoreCalibration, fit_calibration,
+                                         load_calibration, save_calibration)
+    from ..detection.checkpoint import read_run_config
+    raw = read_box_folder(raw_dir, sequence_ids)
+    labels = read_box_folder(label_dir, sequence_ids)
+    fov = read_run_config(model_dir).detector.grid.detect_fov_deg
+    cfg = CalibrationConfig(fov_deg=fov)
+    fit = fit_calibration([b for seq in raw for b in seq], [b for seq in labels for b in seq], cfg)
+    inherited = load_calibration(model_dir)
+    params = dict(inherited.params if inherited else {})
+    params.update(fit.params)
+    cal = ScoreCalibration(params, fit.counts, cfg)
+    save_calibration(cal, model_dir)
+    for sid, seq in zip(sequence_ids, raw):
+        write_box_folder(out_dir, sid, [cal.apply_boxes(b) for b in seq])
+    return {"refit": sorted(fit.params), "inherited": sorted(set(params) - set(fit.params)),
+            "params": {k: list(v) for k, v in params.items()},
+            "counts": {k: list(v) for k, v in fit.counts.items()}}
+
+
 # ----------------------------------------------------------------------------- flow
 def flow_split(estimator, sequences, out_dir: Path, progress: bool = True) -> dict:
     """Forward scene flow of every frame towards the next (``None`` for the last)."""
