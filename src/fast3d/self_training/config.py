@@ -71,11 +71,13 @@ class SelfTrainingConfig:
     recalibrate: bool = True
     """refit each re-trained model's score calibration on the pseudo-labels it was trained on
     before its detections are thresholded for the next cycle (not in the paper; label-free, see
-    :func:`fast3d.self_training.steps.self_calibrate`). Measured on the imported ``full`` source
-    model's run (benchmarks/results/run.md), cycle-1 model on the target training frames, 0.8
-    threshold, loose IoU: Vehicle recall 52.8 -> 58.5 % and Pedestrian 11.6 -> 20.5 % at the same
-    precision (99 / 100 %) against the inherited source calibration. ``False``: keep the source
-    model's calibration."""
+    :func:`fast3d.self_training.steps.self_calibrate`). Measured by
+    ``benchmarks/bench_recalibration.py`` on the imported ``full`` source model's run
+    (benchmarks/results/run.md), FAST3D's cycle-1 model on the target training frames, 0.8
+    threshold: Vehicle recall 52.8 -> 57.4 % (loose IoU) and 36.5 -> 40.1 % (strict), Pedestrian
+    11.6 -> 22.5 % (loose), at the same precision, against the inherited source calibration; for
+    naive self-training, whose labels miss more objects, Vehicle recall falls (52.5 -> 39.3 %)
+    and Pedestrian rises (17.3 -> 43.0 %). ``False``: keep the source model's calibration."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;
     naive self-training always uses ``thresholded``)"""
