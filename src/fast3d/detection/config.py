@@ -4,7 +4,7 @@ One frozen dataclass per component (nerfstudio style), nested into :class:`Train
 presets as Python objects in :data:`PRESETS`:
 
 - ``quick``: trains a useful source model on the embedded data in minutes on 2 CPU cores
-  (0.4 m pillars, small widths, few epochs);
+  (0.32 m pillars, small widths, few epochs);
 - ``full``: the benchmark model (0.32 m pillars, wider backbone, more epochs).
 
 A training run saves the *resolved* config (anchor sizes filled in from the training labels) as
@@ -180,7 +180,14 @@ def _quick() -> TrainConfig:
     # otherwise dominates and box heights stay at their mean (measured: 0.5 m z errors at 50 m)
     # (z_reference: measured on kitti-like val, Vehicle AP_3D@0.5 3.0 -> 24.1, Cyclist AP_3D@0.5
     # 14.8 -> 38.2, where sloped streets put objects up to 1 m above the training heights)
-    return TrainConfig(detector=DetectorConfig(regression_weight=1.0, z_reference=True), epochs=8)
+    # (grid and depth: the `full` preset's 0.32 m pillars and (2, 3) blocks at quick widths;
+    # measured on 48 x 10 kitti-like frames, one unloaded thread, kitti-like val AP_3D strict /
+    # loose: 0.4 m, (1, 2), 8 epochs, 417 s: Vehicle 10.3 / 75.3, Pedestrian 3.7 / 41.4, Cyclist
+    # 43.1 / 74.4; this, 6 epochs, 512 s: 23.1 / 84.5, 10.0 / 56.6, 52.6 / 94.3; `full`, 5
+    # epochs, 754 s: 25.7 / 82.9, 17.4 / 55.2, 68.1 / 95.4. benchmarks/results/detection.md)
+    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68))
+    return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
+                                               z_reference=True), epochs=8)
 
 
 def _full() -> TrainConfig:
