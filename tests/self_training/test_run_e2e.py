@@ -171,3 +171,13 @@ def test_retrained_models_refit_their_calibration_on_their_pseudo_labels(tmp_pat
         assert {k: [v["a"], v["b"]] for k, v in saved.items()} == res["calibration"]["params"]
     else:
         assert "calibration" not in res and not raw
+
+
+def test_fully_supervised_epochs(tmp_path, patched):
+    """FS may train more epochs than the source model (its split is usually smaller)."""
+    cfg = replace(_cfg(), methods=(replace(FAST3D, tta=False, flow="zero"),), fully_supervised_epochs=2)
+    out = tmp_path / "run"
+    R.run_main(cfg, out, log=lambda m: None, progress=False)
+    epochs = {k: len(json.loads((out / f"center/{k}/train/model/train_log.json").read_text())["history"])
+              for k in ("so", "fs")}
+    assert epochs == {"so": 1, "fs": 2}

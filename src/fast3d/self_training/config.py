@@ -145,6 +145,10 @@ class RunConfig:
     """built-in detectors run (``center``: CenterPoint-style, ``anchor``: PointPillars-style)"""
     source_epochs: int | None = None
     """epochs of source (and FS) training (count); ``None``: the detection preset's"""
+    fully_supervised_epochs: int | None = None
+    """epochs of FS training (count); ``None``: ``source_epochs``. The target training split is
+    usually smaller than the source one, so the same epochs would give the upper bound fewer
+    optimiser steps than the source model"""
     self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
     """the self-training cycles"""
     methods: tuple[MethodConfig, ...] = (FAST3D,)
@@ -194,13 +198,16 @@ class RunConfig:
 
 
 def _quick() -> RunConfig:
-    # sized for <= 15 min on 2 CPU cores: 120 source frames x 8 epochs gives a source model with
-    # a handful of >= 0.8 detections on the target; 80 unlabelled target frames, 2 cycles
-    sim = SimulationConfig(source_train_sequences=6, source_val_sequences=1,
-                           target_train_sequences=4, target_val_sequences=2, frames=20)
+    # sized for <= 15 min on 2 CPU cores (measured: benchmarks/results/run.md). The source
+    # model sees 32 short source sequences (varied scenes, 2,560 frame-steps of the detection
+    # `quick` preset), FAST3D pseudo-labels 4 x 20 unlabelled target frames for 2 cycles, and FS
+    # gets 1,600 frame-steps on their ground truth
+    sim = SimulationConfig(source_train_sequences=32, source_val_sequences=1,
+                           target_train_sequences=4, target_val_sequences=2, frames=20,
+                           source_frames=8)
     st = SelfTrainingConfig(max_cycles=2)
-    return RunConfig(preset="quick", simulation=sim, detector_preset="quick", source_epochs=8,
-                     self_training=st, methods=(FAST3D,))
+    return RunConfig(preset="quick", simulation=sim, detector_preset="quick", source_epochs=10,
+                     fully_supervised_epochs=20, self_training=st, methods=(FAST3D,))
 
 
 def _full() -> RunConfig:

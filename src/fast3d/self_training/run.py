@@ -20,6 +20,7 @@ Target labels are read only by the ``eval`` stages and the report's pseudo-label
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from collections.abc import Callable
 from pathlib import Path
 
@@ -149,8 +150,6 @@ class Run:
 
     # ------------------------------------------------------------------ model steps
     def train_cfg(self, head: str):
-        from dataclasses import replace
-
         from ..detection import PRESETS, with_head
         cfg = with_head(PRESETS[self.cfg.detector_preset], head)
         if self.cfg.source_epochs is not None:
@@ -331,7 +330,9 @@ class Run:
             if self.cfg.fully_supervised_model:
                 fs = self.import_stage(f"{head}/fs/train", self.cfg.fully_supervised_model, head)
             else:
-                fs = self.train_stage(f"{head}/fs/train", samples, n, cfg)
+                fs_cfg = cfg if self.cfg.fully_supervised_epochs is None else \
+                    replace(cfg, epochs=self.cfg.fully_supervised_epochs)
+                fs = self.train_stage(f"{head}/fs/train", samples, n, fs_cfg)
             methods["FS"] = {"metrics": self.eval_stage(f"{head}/fs/eval", fs)}
             self.log(f"[{head}] FS: Vehicle AP_3D@0.7 {_fmt(methods['FS']['metrics'], 'Vehicle')}")
         if self.cfg.statistical_normalization:
