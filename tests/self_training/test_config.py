@@ -45,10 +45,12 @@ def test_partial_yaml_overrides_the_named_preset(tmp_path):
     from fast3d.config_io import load_preset_file
     path = tmp_path / "run.yaml"
     path.write_text("preset: full\nsimulation: {source_train_sequences: 3, source_frames: 5}\n"
-                    "pseudo_label_threshold: 0.7\n")
+                    "pseudo_labeling: {score_threshold: 0.7, refinement: {size_top_k: 6}}\n")
     cfg = load_preset_file(path, RunConfig, PRESETS, "quick")
     full = get_preset("full")
-    assert cfg.preset == "full" and cfg.pseudo_label_threshold == 0.7
+    assert cfg.preset == "full" and cfg.pseudo_labeling.score_threshold == 0.7
+    assert cfg.pseudo_labeling.refinement.size_top_k == 6  # nested keys override one field
+    assert cfg.pseudo_labeling.tracker == full.pseudo_labeling.tracker
     assert cfg.simulation.source_train_sequences == 3 and cfg.simulation.source_frames == 5
     assert cfg.simulation.target_train_sequences == full.simulation.target_train_sequences
     assert cfg.methods == full.methods

@@ -27,7 +27,15 @@ class RefinementConfig:
 
     # ---- correction
     size_top_k: int = 3
-    """The track's size is the mean size of its this many detections with the most points."""
+    """The track's size is the mean size of its this many detections with the most points (3,
+    Sec. 3.3). With three-scale TTA detections the boxes with the most points are often the ones
+    found on the 0.8-scaled cloud and enlarged by 1 / 0.8, so the top three make vehicle boxes
+    too tall. Measured (benchmarks/results/run.md, session 3; imported ``full`` source model,
+    8 x 20 waymo-like frames): vehicle pseudo-label median height error +0.10 m with 3, +0.07 m
+    with 6; strict P / R 61.4 / 52.2 -> 65.7 / 55.9 %; the cycle-1 model's Vehicle AP_3D@0.7
+    23.2 / 27.1 -> 34.7 / 35.9 (two seeds), at similar AP_3D@0.5 and 4-6 points lower Cyclist@0.5.
+    The paper's 3 stays the default; ``fast3d run`` takes ``pseudo_labeling: {refinement:
+    {size_top_k: 6}}``."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""

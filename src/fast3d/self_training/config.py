@@ -19,6 +19,7 @@ from typing import Literal
 
 from ..config_io import config_from_dict, config_to_dict  # noqa: F401  (re-exported)
 from ..errors import ConfigError
+from ..pseudo_labeling.pipeline import PseudoLabelConfig
 
 LabelSource = Literal["fast3d", "naive", "kalman"]
 FlowName = Literal["icp", "nn", "zero"]
@@ -165,13 +166,17 @@ class RunConfig:
     """train FS on the target training sequences' ground truth (upper bound, Sec. 4.1)"""
     statistical_normalization: bool = False
     """train SN: source labels resized to target mean sizes (weakly supervised, Sec. 4.1)"""
-    pseudo_label_threshold: float = 0.8
-    """confidence a detection needs to start the pseudo-label pipeline (0.8, Sec. 3.1)"""
+    pseudo_labeling: PseudoLabelConfig = field(default_factory=PseudoLabelConfig)
+    """the pseudo-label pipeline of FAST3D and the Kalman baseline: the 0.8 confidence threshold
+    (Sec. 3.1), the pseudo-labelling field of view, the tracker (Sec. 3.2) and the refinement
+    (Sec. 3.3), every paper number a field there with the paper's value as default; e.g.
+    ``pseudo_labeling: {score_threshold: 0.7, refinement: {size_top_k: 6}}``"""
     calibrate: bool = True
     """calibrate the source model's scores on the labelled source validation split before the
     0.8 threshold is applied (:mod:`fast3d.detection.calibration`: the built-in center head's raw
     heatmap scores put correct boxes near 0.6, so 0.8 kept almost nothing); re-trained models keep
-    the source model's calibration. Needs ``source_val_sequences >= 1``."""
+    the source model's calibration (refitted label-free when ``self_training.recalibrate``).
+    Needs ``source_val_sequences >= 1``."""
     eval_fov_deg: float = 45.0
     """half-angle of the evaluated front view, degrees (Sec. 4.1)"""
     bev_frames: int = 1

@@ -230,8 +230,7 @@ class Run:
         final = S.final_stage(method, self.cfg.self_training.label_stage)
 
         def work(d: Path):
-            from ..pseudo_labeling.pipeline import PseudoLabelConfig
-            pl_cfg = PseudoLabelConfig(score_threshold=self.cfg.pseudo_label_threshold)
+            pl_cfg = self.cfg.pseudo_labeling
             flow_dir = self.flow_dir(method.flow) if method.labels != "naive" else None
             dets = S.read_box_folder(det_dir, ids)
             stages_all: dict[str, list] = {}
