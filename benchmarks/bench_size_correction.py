@@ -4,7 +4,10 @@ Reads a finished ``fast3d run`` folder (its target training frames, the source m
 detections and the ICP flow), recomputes FAST3D's pseudo-labels with each ``--top-k`` and prints
 the vehicle boxes' signed size errors (median, against the nearest ground-truth centre within
 1 m) and the precision / recall per class at the strict and loose IoU sets (pseudo-labelling view
-+-60 deg). No training; the target labels are read for the scores only.
++-60 deg). No training; the target labels are read for the scores only. (Run folders made before
+2026-12-12 17:50 UTC keep their flow in an older per-sequence file the current code no longer
+reads; the figures in benchmarks/results/run.md were taken on such a folder with the same
+computation.)
 
 Usage::
 
@@ -51,7 +54,8 @@ def main() -> None:
     ids = ds.sequence_ids()
     frames = [S.frames_of(ds.sequence(s)) for s in ids]
     dets = S.read_box_folder(args.run / args.head / "so/detect_tta/detections", ids)
-    flows = [S.read_split_flows(args.run / "flow/icp/flows", s) for s in ids]
+    flows = [S.read_split_flows(args.run / "flow/icp/flows", ds.sequence(s), fr)
+             for s, fr in zip(ids, frames)]
     gt = [f.boxes for fr in frames for f in fr]
     print("| size_top_k | Vehicle median dl / dw / dh (m) | strict P / R: Vehicle, Pedestrian, Cyclist | "
           "loose P / R: Vehicle, Pedestrian, Cyclist |")

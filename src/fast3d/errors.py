@@ -21,6 +21,11 @@ class DataError(Fast3DError):
         self.problem = problem
         super().__init__(f"{path}: {problem}" if path is not None else problem)
 
+    def __reduce__(self):
+        # rebuilt from (path, problem), so an error raised in a worker process (parallel
+        # sequences) reaches the parent as itself rather than breaking the process pool
+        return (type(self), (self.path, self.problem))
+
 
 class ConfigError(Fast3DError):
     """An invalid configuration value."""

@@ -38,3 +38,26 @@ def test_cli_bad_input(tmp_path, capsys):
                "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_cli_config_file(tmp_path, capsys, monkeypatch):
+    """``--config`` sets any pipeline field over the paper's defaults; the flags override it."""
+    import fast3d.pseudo_labeling.runner as runner
+    seen = {}
+
+    def fake(dataset, dets, flow, out, cfg, **kw):
+        seen["cfg"] = cfg
+        return []
+    monkeypatch.setattr(runner, "pseudo_label_dataset", fake)
+    cfg_file = tmp_path / "pl.yaml"
+    cfg_file.write_text("score_threshold: 0.7\nrefinement: {size_top_k: 6}\n")
+    args = ["pseudo-label", "--data", str(tmp_path), "--detections", str(tmp_path), "--out",
+            str(tmp_path / "o"), "--config", str(cfg_file), "--no-report", "--workers", "1"]
+    assert main(args) == 0
+    assert seen["cfg"].score_threshold == 0.7 and seen["cfg"].refinement.size_top_k == 6
+    assert seen["cfg"].refinement.min_track_frames == 5  # untouched fields keep the paper's values
+    assert main(args + ["--score-threshold", "0.9", "--fov", "180"]) == 0
+    assert seen["cfg"].score_threshold == 0.9 and seen["cfg"].fov_deg is None
+    cfg_file.write_text("refinement: {size_top_kk: 6}\n")
+    assert main(args) == 2
+    assert "size_top_kk" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fast3d.self_training.artifacts import read_box_folder, read_flows, write_box_folder, write_flows
+from fast3d.self_training.artifacts import read_box_folder, write_box_folder
 from fast3d.self_training.config import FAST3D, MethodConfig
 from fast3d.self_training.steps import final_stage, pseudo_labels
 
@@ -46,13 +46,33 @@ def test_ablations_drop_their_step(scene):
 
 def test_artifact_roundtrip(tmp_path, scene):
     frames, dets, flows = scene
-    write_flows(tmp_path / "f.npz", "toy", flows[:3] + [None])
-    back = read_flows(tmp_path / "f.npz")
-    assert back[3] is None and len(back) == 4
-    np.testing.assert_array_equal(back[1].flow, flows[1].flow)
     write_box_folder(tmp_path / "d", "toy/1", dets[:4])
     got = read_box_folder(tmp_path / "d", ["toy/1"])[0]
     assert [len(b) for b in got] == [len(b) for b in dets[:4]]
     from fast3d.errors import DataError
     with pytest.raises(DataError):
-        read_flows(tmp_path / "missing.npz")
+        read_box_folder(tmp_path / "d", ["missing"])
+
+
+def test_flow_split_writes_a_flow_folder_that_resumes(tmp_path):
+    """The run's flow stage writes the format of ``fast3d flow`` (read by ``fast3d pseudo-label
+    --flow``) and skips the frames it already has."""
+    from fast3d.flow.interface import make_estimator
+    from fast3d.flow.io import open_flow_folder
+    from fast3d.self_training.steps import flow_split, frames_of, read_split_flows
+    from fast3d.simulator import simulate_dataset
+    from fast3d.data import open_dataset
+    ds = open_dataset(simulate_dataset("waymo-like", tmp_path / "data", sequences=1, frames=3, seed=1))
+    seq = ds.sequence(ds.sequence_ids()[0])
+    res = flow_split(make_estimator("zero"), [seq], tmp_path / "flows", progress=False, name="zero")
+    assert res == {"sequences": 1, "frames": 3}
+    folder = open_flow_folder(tmp_path / "flows")
+    assert folder.frame_indices(seq.sequence_id) == [0, 1] and folder.config()["estimator"] == "zero"
+    frames = frames_of(seq)
+    flows = read_split_flows(tmp_path / "flows", seq, frames)
+    assert flows[-1] is None and len(flows[0]) == len(frames[0].points)
+
+    class Fails:
+        def estimate(self, a, b):
+            raise AssertionError("a finished frame was estimated again")
+    flow_split(Fails(), [seq], tmp_path / "flows", progress=False)

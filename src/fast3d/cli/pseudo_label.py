@@ -28,10 +28,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="parallel sequences (default: all cores)")
     parser.add_argument("--sequences", nargs="*", help="only these sequence ids")
-    parser.add_argument("--score-threshold", type=float, default=0.8,
-                        help="detection confidence threshold (Sec. 3.1, default 0.8)")
-    parser.add_argument("--fov", type=float, default=60.0,
-                        help="half-angle field of view in degrees (Sec. 4.1, default 60; 180 = all)")
+    parser.add_argument("--config", default=None,
+                        help="YAML file of pseudo-labelling settings over the paper's defaults, e.g. "
+                             "'refinement: {size_top_k: 6}' (fields of fast3d.pseudo_labeling."
+                             "PseudoLabelConfig: score_threshold, fov_deg, tracker, refinement)")
+    parser.add_argument("--score-threshold", type=float, default=None,
+                        help="detection confidence threshold (Sec. 3.1, default 0.8; overrides --config)")
+    parser.add_argument("--fov", type=float, default=None,
+                        help="half-angle field of view in degrees (Sec. 4.1, default 60; 180 = all; "
+                             "overrides --config)")
     parser.add_argument("--export", nargs="*", default=[], choices=("kitti-tracking", "pcdet"),
                         help="also write KITTI tracking label files and/or the ST3D pickle")
     parser.add_argument("--no-report", action="store_true", help="skip the quality report")
@@ -50,8 +55,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     dets = (DetectionSource(args.model, "model", args.device) if args.model
             else DetectionSource(args.detections, args.detections_format))
-    cfg = replace(PseudoLabelConfig(), score_threshold=args.score_threshold,
-                  fov_deg=None if args.fov >= 180 else args.fov)
+    cfg = PseudoLabelConfig()
+    if args.config:
+        from ..config_io import load_preset_file
+        cfg = load_preset_file(args.config, PseudoLabelConfig, {"paper": cfg}, "paper")
+    if args.score_threshold is not None:
+        cfg = replace(cfg, score_threshold=args.score_threshold)
+    if args.fov is not None:
+        cfg = replace(cfg, fov_deg=None if args.fov >= 180 else args.fov)
 
     def progress(summary: dict) -> None:
         b = summary["boxes"]

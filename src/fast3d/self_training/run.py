@@ -221,7 +221,7 @@ class Run:
         from ..flow.interface import make_estimator
         name = f"flow/{estimator}"
         self.store.run(name, lambda d: S.flow_split(make_estimator(estimator), self.split("target_train"),
-                                                    d / "flows", self.progress))
+                                                    d / "flows", self.progress, name=estimator))
         return self.out / name / "flows"
 
     def labels_stage(self, name: str, det_dir: Path, method: MethodConfig):
@@ -236,7 +236,7 @@ class Run:
             stages_all: dict[str, list] = {}
             for s, seq in enumerate(seqs):  # deterministic: a rerun rewrites the same files
                 frames = S.frames_of(seq)
-                flows = S.read_split_flows(flow_dir, seq.sequence_id) if flow_dir else [None] * len(frames)
+                flows = S.read_split_flows(flow_dir, seq, frames) if flow_dir else [None] * len(frames)
                 for st, per in S.pseudo_labels(frames, dets[s], flows, method, pl_cfg).items():
                     S.write_box_folder(d / st, seq.sequence_id, per)
                     stages_all.setdefault(st, []).append(per)

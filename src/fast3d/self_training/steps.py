@@ -17,7 +17,7 @@ from pathlib import Path
 from ..baselines import KalmanTrackerConfig, naive_pseudo_labels, track_kalman
 from ..errors import Fast3DError
 from ..records import Boxes, Flow, Frame
-from .artifacts import read_box_folder, read_flows, seq_file, write_box_folder, write_flows
+from .artifacts import read_box_folder, seq_file, write_box_folder
 from .config import MethodConfig
 
 Progress = Callable[[str, int], object]  # (description, total) -> tqdm-like bar
@@ -86,24 +86,32 @@ def self_calibrate(model_dir: Path, raw_dir: Path, label_dir: Path, sequence_ids
 
 
 # ----------------------------------------------------------------------------- flow
-def flow_split(estimator, sequences, out_dir: Path, progress: bool = True) -> dict:
-    """Forward scene flow of every frame towards the next (``None`` for the last)."""
+def flow_split(estimator, sequences, out_dir: Path, progress: bool = True,
+               name: str | None = None) -> dict:
+    """Forward scene flow of every frame towards the next, written as a flow folder
+    (:mod:`fast3d.flow.io`: the format ``fast3d flow`` writes and ``fast3d pseudo-label --flow``
+    reads); frames already written are skipped, so a killed stage resumes."""
+    from ..flow.interface import estimate_sequence_flow
+    from ..flow.io import open_flow_folder, write_config
+    folder = open_flow_folder(out_dir)
+    if name is not None:
+        write_config(folder.root, {"estimator": name})
     frames_done = 0
-    with _bar(f"flow {out_dir.name}", len(sequences), progress) as bar:
+    with _bar(f"flow {Path(out_dir).name}", len(sequences), progress) as bar:
         for seq in sequences:
-            path = seq_file(out_dir, seq.sequence_id)
-            if not path.is_file():
-                frames = frames_of(seq)
-                flows: list[Flow | None] = [estimator.estimate(frames[i], frames[i + 1])
-                                            for i in range(len(frames) - 1)]
-                write_flows(path, seq.sequence_id, flows + [None])
+            todo = [i for i in range(len(seq) - 1) if not folder.has(seq.sequence_id, i)]
+            for i, flow in zip(todo, estimate_sequence_flow(seq, estimator, indices=todo)):
+                folder.write(seq.sequence_id, i, flow)
             frames_done += len(seq)
             bar.update(1)
     return {"sequences": len(sequences), "frames": frames_done}
 
 
-def read_split_flows(out_dir: Path, sequence_id: str) -> list[Flow | None]:
-    return read_flows(seq_file(out_dir, sequence_id))
+def read_split_flows(out_dir: Path, seq, frames: list[Frame]) -> list[Flow | None]:
+    """The flows :func:`flow_split` wrote for ``seq`` (``None`` for the last frame), checked
+    against its frames (one-line :class:`~fast3d.errors.DataError` otherwise)."""
+    from ..pseudo_labeling.sources import load_flows
+    return load_flows(str(out_dir), seq, frames)
 
 
 # ----------------------------------------------------------------------------- pseudo-labels
