@@ -3,7 +3,8 @@
 Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)::
 
     data/<split>                      simulate source train/val, target train/val
-    flow/<estimator>                  scene flow of the target training sequences (shared)
+    flow/<estimator>/flows            scene flow of the target training sequences (shared; a
+                                      fast3d.flow.io folder, as `fast3d flow` writes)
     <head>/so/train, so/eval          source-only model, scored on target val (lower bound)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1)
