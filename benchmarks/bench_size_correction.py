@@ -66,8 +66,8 @@ def main() -> None:
                   for b in S.pseudo_labels(frames[s], dets[s], flows[s], FAST3D, cfg)["completed"]]
         e = size_errors(labels, gt)
         q = pseudo_label_quality(labels, gt, fov_deg=60.0)
-        pr = {st: ", ".join(f"{100 * q[f'{st}/{c}/all']['precision']:.1f} / "
-                            f"{100 * q[f'{st}/{c}/all']['recall']:.1f}"
+        pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # None: no boxes of the class
+        pr = {st: ", ".join(f"{pct(q[f'{st}/{c}/all']['precision'])} / {pct(q[f'{st}/{c}/all']['recall'])}"
                             for c in ("Vehicle", "Pedestrian", "Cyclist")) for st in ("strict", "loose")}
         med = np.median(e, axis=0) if len(e) else np.full(4, np.nan)
         print(f"| {k} | {med[1]:+.3f} / {med[2]:+.3f} / {med[3]:+.3f} | {pr['strict']} | {pr['loose']} |")
