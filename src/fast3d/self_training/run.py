@@ -21,8 +21,8 @@ Target labels are read only by the ``eval`` stages and the report's pseudo-label
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from ..errors import Fast3DError
@@ -43,8 +43,9 @@ def _adds_methods(old, new) -> bool:
     return all(by_name.get(m.get("name")) == m for m in old or [])
 
 
-#: run-config keys whose change only adds stages, so a finished run folder can be extended
-#: (e.g. the baselines and ablations added to a run that has FAST3D): key -> (old, new) -> ok
+#: run-config keys whose change leaves every finished stage valid (it adds stages, or rows of the
+#: report), so a finished run folder can be extended, e.g. by the baselines and ablations added to
+#: a run that has FAST3D: key -> (old, new) -> ok
 EXTENDS = {"methods": _adds_methods,
            "statistical_normalization": lambda old, new: True,
            "fully_supervised": lambda old, new: True,
