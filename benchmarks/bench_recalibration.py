@@ -6,7 +6,8 @@ trained on. It undoes the calibration those detections were written with (inheri
 source model, or refitted), then compares three maps at Sec. 3.1's 0.8 threshold:
 
 - ``inherited``: the source model's Platt scaling (fitted on labelled source frames);
-- ``refit on pseudo-labels``: :func:`fast3d.self_training.steps.self_calibrate`'s fit (label-free);
+- ``refit on pseudo-labels``: :func:`fast3d.self_training.steps.refit_calibration`, the fit
+  ``self_calibrate`` applies in the run (label-free);
 - ``oracle``: the same fit against the target ground truth (not available to FAST3D; a bound).
 
 For each it prints the boxes kept and their precision / recall against the target training
@@ -28,8 +29,10 @@ import numpy as np
 from fast3d.data import open_dataset
 from fast3d.detection.calibration import (CalibrationConfig, ScoreCalibration, fit_calibration,
                                           load_calibration)
+from fast3d.detection.checkpoint import read_run_config
 from fast3d.evaluation import pseudo_label_quality
 from fast3d.self_training.artifacts import read_box_folder
+from fast3d.self_training.steps import refit_calibration
 
 
 def uncalibrate(boxes, cal: ScoreCalibration):
@@ -67,10 +70,9 @@ def main() -> None:
     labels_res = json.loads((base / "cycle1/labels/done.json").read_text())["result"]
     labels = [b for seq in read_box_folder(base / "cycle1/labels" / labels_res["final_stage"], ids)
               for b in seq]
-    cfg = CalibrationConfig(fov_deg=60.0)
-    refit = fit_calibration(raw, labels, cfg)
-    refit = ScoreCalibration({**inherited.params, **refit.params}, refit.counts, cfg)
-    oracle = fit_calibration(raw, gt, cfg)
+    fov = read_run_config(base / "cycle1/train/model").detector.grid.detect_fov_deg
+    refit, _ = refit_calibration(raw, labels, inherited, fov)
+    oracle = fit_calibration(raw, gt, CalibrationConfig(fov_deg=fov))
     rows = {}
     print(f"run {args.run}, method {args.method}; cycle-2 detection stage: {det_stage.get('boxes')} boxes")
     print("| calibration | kept >= 0.8 | Vehicle P / R loose | Vehicle P / R strict | "

@@ -65,24 +65,31 @@ def self_calibrate(model_dir: Path, raw_dir: Path, label_dir: Path, sequence_ids
     keeps the inherited map. Writes ``<model_dir>/calibration.json`` and the calibrated
     detections of ``raw_dir`` into ``out_dir``.
     """
-    from ..detection.calibration import (CalibrationConfig, ScoreCalibration, fit_calibration,
-                                         load_calibration, save_calibration)
+    from ..detection.calibration import load_calibration, save_calibration
     from ..detection.checkpoint import read_run_config
     raw = read_box_folder(raw_dir, sequence_ids)
     labels = read_box_folder(label_dir, sequence_ids)
     fov = read_run_config(model_dir).detector.grid.detect_fov_deg
-    cfg = CalibrationConfig(fov_deg=fov)
-    fit = fit_calibration([b for seq in raw for b in seq], [b for seq in labels for b in seq], cfg)
-    inherited = load_calibration(model_dir)
-    params = dict(inherited.params if inherited else {})
-    params.update(fit.params)
-    cal = ScoreCalibration(params, fit.counts, cfg)
+    cal, refit = refit_calibration([b for seq in raw for b in seq], [b for seq in labels for b in seq],
+                                   load_calibration(model_dir), fov)
     save_calibration(cal, model_dir)
     for sid, seq in zip(sequence_ids, raw):
         write_box_folder(out_dir, sid, [cal.apply_boxes(b) for b in seq])
-    return {"refit": sorted(fit.params), "inherited": sorted(set(params) - set(fit.params)),
-            "params": {k: list(v) for k, v in params.items()},
-            "counts": {k: list(v) for k, v in fit.counts.items()}}
+    return {"refit": refit, "inherited": sorted(set(cal.params) - set(refit)),
+            "params": {k: list(v) for k, v in cal.params.items()},
+            "counts": {k: list(v) for k, v in cal.counts.items()}}
+
+
+def refit_calibration(raw: list[Boxes], labels: list[Boxes], inherited, fov_deg: float):
+    """The pure core of :func:`self_calibrate`: Platt scaling of raw-score detections ``raw``
+    fitted against pseudo-labels ``labels`` (same frames), classes without a fit keeping
+    ``inherited``'s map (a :class:`~fast3d.detection.calibration.ScoreCalibration` or ``None``).
+    Returns ``(calibration, classes refitted)``."""
+    from ..detection.calibration import CalibrationConfig, ScoreCalibration, fit_calibration
+    cfg = CalibrationConfig(fov_deg=fov_deg)
+    fit = fit_calibration(raw, labels, cfg)
+    params = {**(inherited.params if inherited else {}), **fit.params}
+    return ScoreCalibration(params, fit.counts, cfg), sorted(fit.params)
 
 
 # ----------------------------------------------------------------------------- flow
