@@ -26,7 +26,7 @@ def test_gaussian_radius_grows_with_size_and_shrinks_with_overlap():
 
 
 def test_center_targets_known_values():
-    cfg = _cfg("center")  # 64 x 64 pillars of 0.4 m, output stride 2 -> 0.8 m cells
+    cfg = replace(_cfg("center"), size_prior=False)  # plain log sizes (the prior: below)  # 64 x 64 pillars of 0.4 m, output stride 2 -> 0.8 m cells
     b = Boxes(np.array([[4.2, -12.0, -1.0, 4.0, 1.8, 1.6, 0.5]]), np.array(["Vehicle"]))
     t = center_targets([b], cfg, (32, 32))
     hm = t["heatmap"][0]
@@ -60,7 +60,7 @@ def test_yaw_code_round_trip_and_direction_bin():
 
 
 def test_center_targets_decode_to_the_boxes_from_every_cell():
-    cfg = _cfg("center")
+    cfg = replace(_cfg("center"), size_prior=False)
     gt = np.array([[4.2, -12.0, -1.0, 4.0, 1.8, 1.6, 2.9], [14.0, 3.3, -0.5, 0.8, 0.6, 1.7, -2.0]])
     b = Boxes(gt, np.array(["Vehicle", "Pedestrian"]))
     t = center_targets([b], cfg, (32, 32))
@@ -145,3 +145,46 @@ def test_run_saved_before_the_yaw_axis_coding_reads_as_sincos(tmp_path):
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
     det = read_run_config(tmp_path).detector
     assert det.yaw_encoding == "sincos" and det.regression_radius == 0
+
+
+def test_run_saved_before_the_size_prior_reads_without_it(tmp_path):
+    import yaml
+    from fast3d.detection.checkpoint import read_run_config
+    from fast3d.detection.config import PRESETS, config_to_dict
+    assert PRESETS["quick"].detector.size_prior and PRESETS["full"].detector.size_prior
+    data = config_to_dict(PRESETS["quick"])
+    data["detector"].pop("size_prior")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    assert read_run_config(tmp_path).detector.size_prior is False
+    data["detector"]["size_prior"] = True
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    assert read_run_config(tmp_path).detector.size_prior is True
+
+
+def test_size_prior_codes_sizes_relative_to_the_class_mean():
+    import pytest
+
+    from fast3d.detection.center_head import CenterHead
+    from fast3d.errors import ConfigError
+    cfg = replace(_cfg("center"), size_prior=True)
+    prior = np.array(cfg.anchor_sizes)
+    b = Boxes(np.array([[4.2, -12.0, -1.0, 4.0, 1.8, 1.6, 0.5], [14.0, 3.3, -0.5, 0.8, 0.6, 1.7, 0]]),
+              np.array(["Vehicle", "Pedestrian"]))
+    t = center_targets([b], cfg, (32, 32))
+    np.testing.assert_allclose(t["target"][0, 0, 3:6].numpy(), np.log([4.0, 1.8, 1.6] / prior[0]),
+                               atol=1e-6)
+    np.testing.assert_allclose(t["target"][0, 1, 3:6].numpy(), np.log([0.8, 0.6, 1.7] / prior[1]),
+                               atol=1e-6)
+    # a zero size output decodes to each class's own mean size
+    head = CenterHead(cfg, 16).eval()
+    out = {k: torch.zeros_like(v) for k, v in head(torch.zeros(1, 16, 32, 32)).items()}
+    out["heatmap"] -= 10
+    out["heatmap"][0, 0, 1, 5] = out["heatmap"][0, 1, 20, 17] = 5.0
+    boxes, scores, cls = head.decode(out)[0]
+    by_cls = {int(c): bx.numpy() for c, bx in zip(cls[scores > 0.5], boxes[scores > 0.5])}
+    np.testing.assert_allclose(by_cls[0][3:6], prior[0], rtol=1e-6)
+    np.testing.assert_allclose(by_cls[1][3:6], prior[1], rtol=1e-6)
+    pb, ps, _ = CenterHead(replace(cfg, size_prior=False), 16).decode(out)[0]
+    np.testing.assert_allclose(pb[ps > 0.5][:, 3:6].numpy(), 1.0)  # exp(0): no prior
+    with pytest.raises(ConfigError, match="size_prior"):
+        center_targets([b], replace(cfg, anchor_sizes=None), (32, 32))

@@ -137,3 +137,52 @@ def test_heading_follows_motion_and_static_majority(make_tracks):
     off = RefinementConfig(heading_from_motion=False)
     out, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1, off)
     assert np.cos(out.boxes[0, 6]) < 0
+
+
+def test_median_detection_size_per_track(make_tracks):
+    from fast3d.refinement.correction import median_detection_size
+    rows = [{"track": 0, "frame": f, "box": [f, 0, 0, l, 2, 1.5, 0]} for f, l in
+            enumerate([4.0, 5.0, 3.0, 9.0])]
+    rows += [{"track": 1, "frame": f, "box": [f, 9, 0, 1, 1, h, 0]} for f, h in
+             enumerate([1.0, 2.0, 7.0])]
+    rows.append({"track": 1, "frame": 3, "det": False, "box": [3, 9, 0, 50, 50, 50, 0]})
+    med = median_detection_size(make_tracks(rows))
+    np.testing.assert_allclose(med, [[4.5, 2, 1.5], [1, 1, 2.0]])  # rows without detection ignored
+
+
+def _frame(i, points):
+    from fast3d.records import Frame
+    return Frame(np.asarray(points, np.float32), np.eye(4), 0.1 * i, "s", i)
+
+
+def test_reference_ranking_ignores_how_large_the_box_was_drawn(make_tracks):
+    """A 1.25x enlarged box holds the neighbouring clutter and wins by its own points; in a box
+    of the track's median size the frames where the object is seen best win."""
+    from fast3d.refinement.correction import reference_point_counts
+    rng = np.random.default_rng(0)
+    true = np.array([4.0, 2.0, 1.6])
+    frames, rows = [], []
+    for f in range(6):
+        n_obj = [60, 55, 50, 20, 20, 20][f]  # frames 0-2: close, well seen
+        obj = rng.uniform(-0.45, 0.45, (n_obj, 3)) * true + [10.0, 0, 0.8]
+        # clutter just outside the true box, inside an enlarged one
+        clutter = np.c_[rng.uniform(12.1, 12.4, 80), rng.uniform(-0.5, 0.5, 80),
+                        rng.uniform(0.3, 1.3, 80)]
+        frames.append(_frame(f, np.r_[obj, clutter]))
+        size = true * (1.25 if f >= 3 else 1.0)  # frames 3-5: the 0.8-scale TTA boxes
+        box = [10.0, 0, 0.8, *size, 0]
+        from fast3d.geometry import point_indices_in_boxes
+        own = np.diff(point_indices_in_boxes(frames[-1].points, np.array([box]))[0])[0]
+        rows.append({"track": 0, "frame": f, "pts": int(own), "box": box})
+    ts = make_tracks(rows, num_frames=6)
+    assert ts.det_num_points[3:].min() > ts.det_num_points[:3].max()  # own points favour big boxes
+    ref = reference_point_counts(ts, frames, [None] * 6, 1.0)
+    assert ref[:3].min() > ref[3:].max()
+    paper = correct_tracks(ts, np.arange(6) * 0.1, RefinementConfig(size_rank="detection"))[0]
+    np.testing.assert_allclose(paper.boxes[0, 3:6], true * 1.25)
+    ours = correct_tracks(ts, np.arange(6) * 0.1, RefinementConfig(), ref)[0]
+    np.testing.assert_allclose(ours.boxes[0, 3:6], true)
+    with pytest.raises(ValueError, match="rank_points"):
+        correct_tracks(ts, np.arange(6) * 0.1, RefinementConfig(), ref[:2])
+    with pytest.raises(ConfigError, match="size_rank"):
+        RefinementConfig(size_rank="volume")

@@ -15,7 +15,7 @@ from torch import nn
 from ..records import Boxes
 from .config import DetectorConfig
 from .losses import center_focal_loss
-from .targets import center_targets, yaw_decode
+from .targets import center_targets, size_prior, yaw_decode
 
 #: regression outputs and their channels (one shared regression branch, split in this order);
 #: L1-regressed, in the order of :func:`center_targets`' ``target``
@@ -92,6 +92,7 @@ class CenterHead(nn.Module):
         cls = idx // (h * w)
         cell = idx % (h * w)
         iy, ix = (cell // w).float(), (cell % w).float()
+        prior = torch.as_tensor(size_prior(cfg), dtype=heat.dtype, device=heat.device)  # (C, 3)
         results = []
         for i in range(b):
             def at(name):
@@ -102,7 +103,7 @@ class CenterHead(nn.Module):
                 z = z + at("z_ref")
             x = cfg.grid.x_range[0] + (ix[i] + off[0]) * res
             y = cfg.grid.y_range[0] + (iy[i] + off[1]) * res
-            lwh = torch.exp(size.clamp(max=4)).T
+            lwh = torch.exp(size.clamp(max=4)).T * prior[cls[i]]
             dirs = at("dir").argmax(0) if "dir" in out else torch.zeros_like(rot[0], dtype=torch.long)
             yaw = yaw_decode(rot.T, dirs, cfg.yaw_encoding)
             boxes = torch.cat([x[:, None], y[:, None], z.T, lwh, yaw[:, None]], 1)

@@ -79,6 +79,8 @@ def read_run_config(run_dir: str | Path):
         # its weights are CenterPoint's (sin, cos) head
         det.setdefault("yaw_encoding", "sincos")
         det.setdefault("regression_radius", 0)
+    if isinstance(det, dict) and "size_prior" not in det:
+        det["size_prior"] = False  # saved before the class size prior: plain log sizes
     try:
         return config_from_dict(TrainConfig, data, "config")
     except ConfigError as exc:

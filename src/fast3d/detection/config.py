@@ -109,6 +109,15 @@ class DetectorConfig:
     the centre cell of 0.8 m; measured (quick, 2 seeds, kitti-like val, benchmarks/results/
     detection.md): no clear gain over 0 at this budget (Vehicle AP_3D@0.5 42.1/49.2 vs 56.4/49.1,
     Cyclist@0.25 48.6/31.9 vs 28.6/32.5), kept at 1 as the review asked."""
+    size_prior: bool = True
+    """center head: regress ``log(size / class mean size)`` (the labels' per-class means,
+    :attr:`anchor_sizes`, filled in at training) instead of ``log(size)``, so that every class
+    starts from its own mean size (not in CenterPoint, whose one regression branch serves all
+    classes; runs saved before this field read as ``False``). Without it a model trained for
+    minutes blends the classes' sizes. Measured (``quick``, 10 epochs on 32 x 8 kitti-like
+    frames, kitti-like val 3 x 20, benchmarks/results/detection.md): matched vehicles' median
+    length error -0.38 -> -0.06 m, share with 3-D IoU >= 0.7 28.5 -> 45.9 %; AP_3D strict
+    Vehicle 11.2 -> 30.9, Pedestrian 8.5 -> 21.4, Cyclist 89.7 -> 89.4."""
     z_reference: bool = False
     """center head: regress the box centre height above the local ground (the lowest point within
     ``ground_window`` m) instead of in the sensor frame; robust to slopes and sensor heights."""

@@ -18,6 +18,7 @@ import math
 import numpy as np
 import torch
 
+from ..errors import ConfigError
 from ..records import Boxes
 from .config import DetectorConfig
 
@@ -74,6 +75,17 @@ def yaw_decode(code: torch.Tensor, direction: torch.Tensor, encoding: str) -> to
     return torch.remainder(yaw + math.pi, 2 * math.pi) - math.pi
 
 
+def size_prior(cfg: DetectorConfig) -> np.ndarray:
+    """``float64 (C, 3)``: the center head's per-class size prior ``(l, w, h)``, the class mean
+    sizes of ``cfg.anchor_sizes`` with ``cfg.size_prior``, ones (no prior) otherwise."""
+    if not cfg.size_prior:
+        return np.ones((len(cfg.classes), 3))
+    if cfg.anchor_sizes is None:
+        raise ConfigError("center head: size_prior needs anchor_sizes (train fills them in from "
+                          "the labels' mean sizes)")
+    return np.asarray(cfg.anchor_sizes, np.float64).reshape(len(cfg.classes), 3)
+
+
 def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tuple[int, int],
                    max_objects: int = 128) -> dict[str, torch.Tensor]:
     """Heatmaps and regression targets of a batch.
@@ -83,7 +95,8 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
     are no other box's centre (offsets relative to each cell, so every one decodes to the box).
 
     Returns ``heatmap (B, C, H, W)``, ``index (B, K)`` flat cell, ``mask (B, K)``,
-    ``target (B, K, 8)`` ``[dx, dy, z, log l, log w, log h, yaw code (2)]`` and
+    ``target (B, K, 8)`` ``[dx, dy, z, log l, log w, log h, yaw code (2)]`` (the log sizes
+    relative to the class's mean size with ``cfg.size_prior``: :func:`size_prior`) and
     ``direction (B, K)`` heading bins, ``K = max_objects (2r+1)^2``.
     """
     h, w = out_shape
@@ -98,6 +111,7 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
     target = np.zeros((nb, nk, 8), np.float32)
     direction = np.zeros((nb, nk), np.int64)
     lut = {c: i for i, c in enumerate(cfg.classes)}
+    prior = np.log(size_prior(cfg)).astype(np.float32)  # (C, 3), zeros without a prior
     # centre cell first, then its neighbours (a cell keeps the first box written to it)
     shifts = sorted(((dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)),
                     key=lambda d: d[0] ** 2 + d[1] ** 2)
@@ -109,6 +123,7 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
         rad = np.maximum(cfg.min_radius, rad.astype(int))
         code, bins = yaw_code(bx[:, 6], cfg.yaw_encoding)
         keep = []
+        cls = np.array([lut.get(c, 0) for c in boxes.classes], np.int64)
         for j in range(len(boxes)):
             c = lut.get(boxes.classes[j])
             if c is None or not (0 <= ix[j] < w and 0 <= iy[j] < h) or len(keep) >= max_objects:
@@ -126,7 +141,8 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
                 taken.add(cell)
                 index[b, k] = cell
                 mask[b, k] = True
-                target[b, k] = [fx[j] - cx, fy[j] - cy, bx[j, 2], *np.log(bx[j, 3:6]), *code[j]]
+                target[b, k] = [fx[j] - cx, fy[j] - cy, bx[j, 2], *(np.log(bx[j, 3:6]) - prior[cls[j]]),
+                                *code[j]]
                 direction[b, k] = bins[j]
                 k += 1
     return {"heatmap": torch.from_numpy(hm), "index": torch.from_numpy(index),

@@ -36,6 +36,14 @@ class RefinementConfig:
     23.2 / 27.1 -> 34.7 / 35.9 (two seeds), at similar AP_3D@0.5 and 4-6 points lower Cyclist@0.5.
     The paper's 3 stays the default; ``fast3d run`` takes ``pseudo_labeling: {refinement:
     {size_top_k: 6}}``."""
+    size_rank: Literal["detection", "reference"] = "detection"
+    """How "the detections with the most points" are counted: ``"detection"`` the points inside
+    each detection's own box (the paper's words), ``"reference"`` the object points (not ground,
+    upper :attr:`backward_upper_fraction` of the box) inside a box of the track's median
+    detection size at each detection's pose (not in the paper; see
+    :func:`fast3d.refinement.correction.reference_point_counts`). A larger box holds more points,
+    so ranking by a box's own points prefers the largest boxes, and with three-scale TTA those are
+    the 0.8-scale boxes enlarged by 1.25. Measured in benchmarks/results/pseudo_labels.md."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""
@@ -154,6 +162,7 @@ class RefinementConfig:
                   ("min_track_frames", self.min_track_frames >= 1),
                   ("min_detection_points", self.min_detection_points >= 0),
                   ("size_top_k", self.size_top_k >= 1),
+                  ("size_rank", self.size_rank in ("detection", "reference")),
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),
                   ("recovery_min_detections", self.recovery_min_detections >= 2),
