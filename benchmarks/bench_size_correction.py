@@ -1,8 +1,7 @@
-"""Pseudo-label quality per size-correction setting (Sec. 3.3, ``RefinementConfig.size_top_k`` and
-``size_rank``).
+"""Pseudo-label quality per size-correction setting (Sec. 3.3, ``RefinementConfig.size_top_k``).
 
 Reads a finished ``fast3d run`` folder (its target training frames, the source model's TTA
-detections and the ICP flow), recomputes FAST3D's pseudo-labels with each ``--top-k`` and ``--rank`` and prints
+detections and the ICP flow), recomputes FAST3D's pseudo-labels with each ``--top-k`` and prints
 the vehicle boxes' signed size errors (median, against the nearest ground-truth centre within
 1 m) and the precision / recall per class at the strict and loose IoU sets (pseudo-labelling view
 +-60 deg). No training; the target labels are read for the scores only. (Run folders made before
@@ -12,8 +11,7 @@ computation.)
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_size_correction.py --run runs/x --top-k 3 6 1000 \
-        --rank detection reference
+    .venv/bin/python benchmarks/bench_size_correction.py --run runs/x --top-k 3 6 1000
 """
 
 from __future__ import annotations
@@ -51,8 +49,6 @@ def main() -> None:
     ap.add_argument("--run", type=Path, required=True)
     ap.add_argument("--head", default="center")
     ap.add_argument("--top-k", type=int, nargs="+", default=[3, 6, 1000])
-    ap.add_argument("--rank", nargs="+", default=["detection", "reference"],
-                    choices=["detection", "reference"])
     args = ap.parse_args()
     ds = open_dataset(args.run / "data/target_train/dataset")
     ids = ds.sequence_ids()
@@ -61,11 +57,11 @@ def main() -> None:
     flows = [S.read_split_flows(args.run / "flow/icp/flows", ds.sequence(s), fr)
              for s, fr in zip(ids, frames)]
     gt = [f.boxes for fr in frames for f in fr]
-    print("| size_top_k | size_rank | Vehicle median dl / dw / dh (m) | strict P / R: Vehicle, Pedestrian, Cyclist | "
+    print("| size_top_k | Vehicle median dl / dw / dh (m) | strict P / R: Vehicle, Pedestrian, Cyclist | "
           "loose P / R: Vehicle, Pedestrian, Cyclist |")
-    print("|---|---|---|---|---|")
-    for k, rank in ((k, r) for k in args.top_k for r in args.rank):
-        cfg = PseudoLabelConfig(refinement=replace(RefinementConfig(), size_top_k=k, size_rank=rank))
+    print("|---|---|---|---|")
+    for k in args.top_k:
+        cfg = PseudoLabelConfig(refinement=replace(RefinementConfig(), size_top_k=k))
         labels = [b for s in range(len(ids))
                   for b in S.pseudo_labels(frames[s], dets[s], flows[s], FAST3D, cfg)["completed"]]
         e = size_errors(labels, gt)
@@ -74,7 +70,7 @@ def main() -> None:
         pr = {st: ", ".join(f"{pct(q[f'{st}/{c}/all']['precision'])} / {pct(q[f'{st}/{c}/all']['recall'])}"
                             for c in ("Vehicle", "Pedestrian", "Cyclist")) for st in ("strict", "loose")}
         med = np.median(e, axis=0) if len(e) else np.full(4, np.nan)
-        print(f"| {k} | {rank} | {med[1]:+.3f} / {med[2]:+.3f} / {med[3]:+.3f} | {pr['strict']} | {pr['loose']} |")
+        print(f"| {k} | {med[1]:+.3f} / {med[2]:+.3f} / {med[3]:+.3f} | {pr['strict']} | {pr['loose']} |")
 
 
 if __name__ == "__main__":

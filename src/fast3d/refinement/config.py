@@ -35,15 +35,11 @@ class RefinementConfig:
     with 6; strict P / R 61.4 / 52.2 -> 65.7 / 55.9 %; the cycle-1 model's Vehicle AP_3D@0.7
     23.2 / 27.1 -> 34.7 / 35.9 (two seeds), at similar AP_3D@0.5 and 4-6 points lower Cyclist@0.5.
     The paper's 3 stays the default; ``fast3d run`` takes ``pseudo_labeling: {refinement:
-    {size_top_k: 6}}``."""
-    size_rank: Literal["detection", "reference"] = "detection"
-    """How "the detections with the most points" are counted: ``"detection"`` the points inside
-    each detection's own box (the paper's words), ``"reference"`` the object points (not ground,
-    upper :attr:`backward_upper_fraction` of the box) inside a box of the track's median
-    detection size at each detection's pose (not in the paper; see
-    :func:`fast3d.refinement.correction.reference_point_counts`). A larger box holds more points,
-    so ranking by a box's own points prefers the largest boxes, and with three-scale TTA those are
-    the 0.8-scale boxes enlarged by 1.25. Measured in benchmarks/results/pseudo_labels.md."""
+    {size_top_k: 6}}``. Tried and dropped (session 4, commit b068905): ranking by the points in
+    a box of the track's median size instead of each detection's own box, which removes the
+    preference for large boxes; it shrank the boxes (the large 0.8-scale boxes are the ones that
+    undo the source size bias in length and width) and lowered vehicle pseudo-label strict
+    P / R from 42.6 / 34.5 to 30.5 / 24.7 % (quick run, 4 x 20 frames)."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""
@@ -162,7 +158,6 @@ class RefinementConfig:
                   ("min_track_frames", self.min_track_frames >= 1),
                   ("min_detection_points", self.min_detection_points >= 0),
                   ("size_top_k", self.size_top_k >= 1),
-                  ("size_rank", self.size_rank in ("detection", "reference")),
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),
                   ("recovery_min_detections", self.recovery_min_detections >= 2),

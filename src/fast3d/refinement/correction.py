@@ -2,12 +2,7 @@
 
 - Size: a track's assigned detections are sorted by their number of points; the mean size of the
   top three is applied to every box of the track (detections with more points are the most
-  accurate; confidence is unreliable across domains). Not in the paper
-  (``RefinementConfig.size_rank``, default ``"reference"``): the points are counted in a box of
-  the track's median detection size placed at each detection, so that the order says how well
-  the object was seen there, not how large the detector drew the box (a larger box holds more
-  ground and clutter, and with three-scale TTA the boxes found on the 0.8-scaled cloud are 1.25x
-  enlarged: the top three by their own points were the largest).
+  accurate; confidence is unreliable across domains).
 - Static vehicles: mean position and heading of their detections applied to every box, since
   a rigid static object cannot move (heading: the axis most detections agree on).
 - Not in the paper (``RefinementConfig.heading_from_motion``): a moving track whose heading points
@@ -21,8 +16,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import wrap_yaw, yaw_difference
-from ..records import Flow, Frame
-from ..tracking.motion import count_object_points, points_in_world_boxes
 from ..tracking.trackset import TrackSet
 from .config import RefinementConfig
 
@@ -36,13 +29,11 @@ def _group_mean(values: np.ndarray, group: np.ndarray, weights: np.ndarray, n: i
         return s / w[:, None]
 
 
-def top_k_detection_rows(tracks: TrackSet, k: int, points: np.ndarray | None = None) -> np.ndarray:
+def top_k_detection_rows(tracks: TrackSet, k: int) -> np.ndarray:
     """``bool (R,)``: each track's ``k`` detection rows with the most points (ties: higher
-    confidence first). ``points (R,)``: the count to rank by (default ``det_num_points``, the
-    points inside each detection's own box; see :func:`reference_point_counts`)."""
+    confidence first)."""
     det = tracks.is_detection
-    pts = tracks.det_num_points if points is None else points
-    key_pts = np.where(det, pts, -(2 ** 30))
+    key_pts = np.where(det, tracks.det_num_points, -(2 ** 30))
     order = np.lexsort((-tracks.scores, -key_pts, tracks.row_track))
     rt = tracks.row_track[order]
     starts = np.searchsorted(rt, rt, side="left")
@@ -50,53 +41,6 @@ def top_k_detection_rows(tracks: TrackSet, k: int, points: np.ndarray | None = N
     out = np.zeros(len(tracks), bool)
     out[order] = rank < k
     return out & det
-
-
-def median_detection_size(tracks: TrackSet) -> np.ndarray:
-    """``float64 (T, 3)``: per track, the median length, width and height of its detections
-    (NaN for tracks without one)."""
-    n = tracks.num_tracks
-    out = np.full((n, 3), np.nan)
-    rows = np.flatnonzero(tracks.is_detection)
-    if rows.size == 0:
-        return out
-    t = tracks.row_track[rows]
-    for d in range(3):  # sort by (track, value): each group's middle element(s)
-        v = tracks.det_boxes[rows, 3 + d].astype(np.float64)
-        order = np.lexsort((v, t))
-        ts, vs = t[order], v[order]
-        g, start, count = np.unique(ts, return_index=True, return_counts=True)
-        lo = start + (count - 1) // 2
-        hi = start + count // 2
-        out[g, d] = 0.5 * (vs[lo] + vs[hi])
-    return out
-
-
-def reference_point_counts(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
-                           upper_fraction: float) -> np.ndarray:
-    """``int64 (R,)``: for each detection row, the object points (not flagged ground by the
-    frame's flow, upper ``upper_fraction`` of the box) inside a box of the track's median
-    detection size (:func:`median_detection_size`) placed at the detection's centre and heading;
-    ``-1`` on rows without a detection. One points-in-boxes call per frame.
-
-    This is the size correction's reliability order with the box size taken out: the count
-    depends on the range and visibility of the object in that frame, not on how large the
-    detector drew it (not in the paper; ``RefinementConfig.size_rank``)."""
-    out = np.full(len(tracks), -1, np.int64)
-    rows = np.flatnonzero(tracks.is_detection)
-    if rows.size == 0:
-        return out
-    boxes = tracks.det_boxes[rows].astype(np.float64).copy()
-    boxes[:, 3:6] = median_detection_size(tracks)[tracks.row_track[rows]]
-    fi = tracks.frame_index[rows]
-    order = np.argsort(fi, kind="stable")
-    bounds = np.flatnonzero(np.diff(fi[order])) + 1
-    for grp in np.split(order, bounds):
-        i = int(fi[grp[0]])
-        indptr, idx, bs = points_in_world_boxes(frames[i], boxes[grp])
-        flow = flows[i] if i < len(flows) else None
-        out[rows[grp]] = count_object_points(frames[i], flow, idx, indptr, bs, upper_fraction)
-    return out
 
 
 def static_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig) -> np.ndarray:
@@ -131,22 +75,13 @@ def static_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig) ->
     return (speed < cfg.static_speed) & (spread < cfg.static_max_spread)
 
 
-def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = RefinementConfig(),
-                   rank_points: np.ndarray | None = None):
+def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = RefinementConfig()):
     """Apply the size correction to all tracks and the position/heading correction to static
-    tracks of ``cfg.static_classes``. Returns ``(corrected, is_static (T,))``.
-
-    ``rank_points (R,)``: the point counts that order the detections (default: each detection's
-    own ``det_num_points``, the paper's; :func:`reference_point_counts` for
-    ``cfg.size_rank == "reference"``, which needs the frames: :func:`fast3d.refinement.refine`
-    passes it)."""
+    tracks of ``cfg.static_classes``. Returns ``(corrected, is_static (T,))``."""
     if len(tracks) == 0:
         return tracks, np.zeros(tracks.num_tracks, bool)
     n, t = tracks.num_tracks, tracks.row_track
-    rank = tracks.det_num_points if rank_points is None else np.asarray(rank_points)
-    if rank.shape != (len(tracks),):
-        raise ValueError(f"rank_points has shape {rank.shape}, the tracks have {len(tracks)} rows")
-    top = top_k_detection_rows(tracks, cfg.size_top_k, rank)
+    top = top_k_detection_rows(tracks, cfg.size_top_k)
     size = _group_mean(tracks.det_boxes[:, 3:6], t, top.astype(float), n)  # (T, 3)
     boxes = tracks.boxes.copy()
     has = ~np.isnan(size[:, 0])
@@ -159,7 +94,7 @@ def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = 
         # average the offsets
         best = np.full(n, -1)
         rows = np.flatnonzero(top)
-        pts = rank[rows]
+        pts = tracks.det_num_points[rows]
         order = rows[np.lexsort((-pts, t[rows]))]  # by track, most points first
         g, i0 = np.unique(t[order], return_index=True)
         best[g] = order[i0]

@@ -5,8 +5,7 @@
 ==============  ===========================================================================
 ``tracked``     the flow-aware tracker's output (Sec. 3.2)
 ``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points
-``corrected``   top-3 mean size everywhere (ranked by points in a common-size box, not in the
-                paper); mean position and heading for static vehicles;
+``corrected``   top-3 mean size everywhere; mean position and heading for static vehicles;
                 empty tails after the last detection trimmed (not in the paper)
 ``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
                 not in the paper: re-anchored on their detections, tails cut where their
@@ -27,7 +26,7 @@ from ..tracking.threads import single_threaded
 from ..tracking.trackset import TrackSet
 from .backward import backward_complete
 from .config import RefinementConfig
-from .correction import correct_tracks, reference_point_counts, trim_empty_tails
+from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
 from .recovery import drop_duplicate_rows, recover_tracks, trim_recovered_tails
 
@@ -59,16 +58,10 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
         raise Fast3DError(f"tracks cover {tracks.num_frames} frames, the sequence has {len(frames)}")
     times = frame_times(frames, cfg.motion.default_dt)
     filtered, removed = filter_tracks(tracks, cfg)
-
-    def rank(ts: TrackSet):
-        if cfg.size_rank == "detection":
-            return None
-        return reference_point_counts(ts, frames, flows, cfg.backward_upper_fraction)
-
-    corrected, _ = correct_tracks(filtered, times, cfg, rank(filtered))
+    corrected, _ = correct_tracks(filtered, times, cfg)
     rec, _, _ = recover_tracks(removed, frames, flows, cfg)
     rec = trim_recovered_tails(rec, times, cfg)
-    rec, _ = correct_tracks(rec, times, cfg, rank(rec))
+    rec, _ = correct_tracks(rec, times, cfg)
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
     if cfg.recovery_duplicate_iou is not None:
