@@ -81,7 +81,9 @@ class DetectorConfig:
     """width of the shared head convolution and branches (center head)."""
     anchor_sizes: tuple[tuple[float, float, float], ...] | None = None
     """per-class anchor ``(l, w, h)``, m; ``None``: the source labels' mean sizes, filled in at
-    training (the anchor design whose size bias test-time scaling overcomes, Sec. 3.1)."""
+    training (the anchor design whose size bias test-time scaling overcomes, Sec. 3.1). The
+    center head's :attr:`size_prior` uses the same means; re-training keeps them, so a re-trained
+    model decodes its sizes against the same prior as the weights it starts from."""
     anchor_z: tuple[float, ...] | None = None
     """per-class anchor centre height, m; ``None``: the source labels' mean."""
     pos_iou: tuple[float, ...] = (0.5, 0.35, 0.35)
