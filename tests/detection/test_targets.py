@@ -4,6 +4,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import tiny_config
@@ -162,8 +163,6 @@ def test_run_saved_before_the_size_prior_reads_without_it(tmp_path):
 
 
 def test_size_prior_codes_sizes_relative_to_the_class_mean():
-    import pytest
-
     from fast3d.detection.center_head import CenterHead
     from fast3d.errors import ConfigError
     cfg = replace(_cfg("center"), size_prior=True)

@@ -123,7 +123,6 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
         rad = np.maximum(cfg.min_radius, rad.astype(int))
         code, bins = yaw_code(bx[:, 6], cfg.yaw_encoding)
         keep = []
-        cls = np.array([lut.get(c, 0) for c in boxes.classes], np.int64)
         for j in range(len(boxes)):
             c = lut.get(boxes.classes[j])
             if c is None or not (0 <= ix[j] < w and 0 <= iy[j] < h) or len(keep) >= max_objects:
@@ -141,8 +140,8 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
                 taken.add(cell)
                 index[b, k] = cell
                 mask[b, k] = True
-                target[b, k] = [fx[j] - cx, fy[j] - cy, bx[j, 2], *(np.log(bx[j, 3:6]) - prior[cls[j]]),
-                                *code[j]]
+                size = np.log(bx[j, 3:6]) - prior[lut[boxes.classes[j]]]
+                target[b, k] = [fx[j] - cx, fy[j] - cy, bx[j, 2], *size, *code[j]]
                 direction[b, k] = bins[j]
                 k += 1
     return {"heatmap": torch.from_numpy(hm), "index": torch.from_numpy(index),
