@@ -28,9 +28,9 @@ import torch
 from bench_detection import ap_table, load_gt, run_detector
 from fast3d.detection import load_detector
 from fast3d.evaluation import evaluate_sequences
+from fast3d.evaluation.waymo import STRICT_IOU as STRICT
 from fast3d.geometry import iou_pairs
 
-STRICT = {"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
 #: oracle name -> box columns copied from the ground truth
 ORACLES = {"xy": [0, 1], "z": [2], "l": [3], "w": [4], "h": [5], "lwh": [3, 4, 5], "z+h": [2, 5],
            "yaw": [6]}

@@ -27,7 +27,8 @@ def test_gaussian_radius_grows_with_size_and_shrinks_with_overlap():
 
 
 def test_center_targets_known_values():
-    cfg = replace(_cfg("center"), size_prior=False)  # plain log sizes (the prior: below)  # 64 x 64 pillars of 0.4 m, output stride 2 -> 0.8 m cells
+    # 64 x 64 pillars of 0.4 m, output stride 2 -> 0.8 m cells; plain log sizes (the prior: below)
+    cfg = replace(_cfg("center"), size_prior=False)
     b = Boxes(np.array([[4.2, -12.0, -1.0, 4.0, 1.8, 1.6, 0.5]]), np.array(["Vehicle"]))
     t = center_targets([b], cfg, (32, 32))
     hm = t["heatmap"][0]
