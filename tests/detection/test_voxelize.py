@@ -60,3 +60,35 @@ def test_ground_height_map_known_values():
     assert m[0, 0, 0, 0] == -2.0 and m[0, 0, 3, 3] == -1.0
     # cells without a point in reach: the frame's median of the covered cells
     assert m[0, 0, 1, 2] == -2.0
+
+
+def test_height_feature_is_height_above_the_window_minimum_per_frame():
+    from dataclasses import replace as _replace
+    from fast3d.detection.voxelize import point_features_dim
+    grid = GridConfig(pillar_size=1.0, x_range=(0.0, 8.0), y_range=(-4.0, 4.0),
+                      height_feature=True, height_window=3.0)
+    assert point_features_dim(grid) == point_features_dim(_replace(grid, height_feature=False)) + 1
+    # frame 0: ground at -2 near (0.5, -3.5), a point 1.5 m up one pillar away, a far point alone;
+    # frame 1: a lower point at the same place must not change frame 0's ground
+    a = np.array([[0.5, -3.5, -2.0], [1.5, -3.5, -0.5], [7.5, 3.5, 0.25]], np.float32)
+    b = np.array([[0.5, -3.5, -9.0]], np.float32)
+    p = pillarize([a, b], grid)
+    h = p.features[:, -1].numpy()
+    assert p.features.shape[1] == point_features_dim(grid)
+    np.testing.assert_allclose(h[:3], [0.0, 1.5, 0.0])  # 3 m window: +-1 pillar
+    assert h[3] == 0.0
+
+
+def test_absolute_z_off_drops_the_sensor_height_column_only():
+    grid = GridConfig(pillar_size=1.0, x_range=(0.0, 8.0), y_range=(-4.0, 4.0),
+                      height_feature=True, absolute_z=False)
+    a = np.array([[0.5, -3.5, -2.0], [1.5, -3.5, -0.5]], np.float32)
+    with_z = pillarize([a], GridConfig(pillar_size=1.0, x_range=(0.0, 8.0), y_range=(-4.0, 4.0),
+                                       height_feature=True)).features
+    p = pillarize([a], grid)
+    np.testing.assert_allclose(p.features.numpy(), np.delete(with_z.numpy(), 2, axis=1))
+    # a sensor mounted 0.5 m higher sees the same features
+    b = a.copy()
+    b[:, 2] -= 0.5
+    np.testing.assert_allclose(pillarize([b], grid).features.numpy(), p.features.numpy(), atol=1e-6)
+    np.testing.assert_allclose(p.z.numpy(), a[:, 2])

@@ -24,10 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     apply_threads(args)
     from ..detection import CalibrationConfig, DatasetSamples, calibrate_run
+    from ..evaluation.waymo import STRICT_IOU
 
     cfg = CalibrationConfig()
     if args.strict:
-        cfg = CalibrationConfig(iou={"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5})
+        cfg = CalibrationConfig(iou=dict(STRICT_IOU))
     cal = calibrate_run(args.model, DatasetSamples(args.data, every=args.every), cfg,
                         device=args.device)
     for name, (h, n) in cal.counts.items():

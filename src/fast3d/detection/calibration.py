@@ -32,6 +32,7 @@ import numpy as np
 
 from ..artifacts import atomic_write_json
 from ..errors import DataError
+from ..evaluation.waymo import LOOSE_IOU
 from ..geometry import iou_3d
 from ..records import CLASS_NAMES, Boxes
 
@@ -44,8 +45,7 @@ FILE = "calibration.json"
 class CalibrationConfig:
     """How hits are counted when fitting the calibration."""
 
-    iou: dict[str, float] = field(default_factory=lambda: {"Vehicle": 0.5, "Pedestrian": 0.25,
-                                                          "Cyclist": 0.25})
+    iou: dict[str, float] = field(default_factory=lambda: dict(LOOSE_IOU))
     """per-class 3-D IoU a detection needs to count as a hit (the loose IoU set of Sec. 4.1)."""
     fov_deg: float = 45.0
     """half-angle of the frontal field of view in which source labels exist, deg (Sec. 4.1);

@@ -46,6 +46,19 @@ class GridConfig:
     """half-angle at detection, deg: pseudo-labelling runs at +-60 deg (Sec. 4.1)."""
     use_intensity: bool = False
     """feed the point column named ``intensity`` (zeros where a frame has none)."""
+    height_feature: bool = False
+    """decorate every point with its height above the local ground, ``z`` minus the lowest point
+    within ``height_window`` m (one more input column; not in PointPillars). The sensor-frame
+    ``z`` alone tells the network neither the ground under an object nor, across sensors, the
+    mount height (KITTI-like 1.73 m, Waymo-like 2.2 m); the center head's ``z_reference`` is
+    subtracted from the height *target*, but the network never saw it. Runs saved before this
+    field read as ``False`` (the dataclass default); the presets turn it on."""
+    absolute_z: bool = True
+    """feed the sensor-frame ``z`` of each point (PointPillars). ``False`` (with
+    ``height_feature``) drops it, so that no input depends on the sensor's mount height."""
+    height_window: float = 5.0
+    """side of the square window whose lowest point is the ground of ``height_feature``, m (the
+    center head's ``ground_window``)."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -196,7 +209,9 @@ def _quick() -> TrainConfig:
     # loose: 0.4 m, (1, 2), 8 epochs, 417 s: Vehicle 10.3 / 75.3, Pedestrian 3.7 / 41.4, Cyclist
     # 43.1 / 74.4; this, 6 epochs, 512 s: 23.1 / 84.5, 10.0 / 56.6, 52.6 / 94.3; `full`, 5
     # epochs, 754 s: 25.7 / 82.9, 17.4 / 55.2, 68.1 / 95.4. benchmarks/results/detection.md)
-    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68))
+    # (height_feature: see GridConfig; measured on this preset, session 5)
+    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
+                      height_feature=True)
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
                                                z_reference=True), epochs=8)
 
@@ -204,7 +219,8 @@ def _quick() -> TrainConfig:
 def _full() -> TrainConfig:
     # KITTI-style 0.32 m pillars over 69.12 x 79.36 m; widths sized so that a benchmark run still
     # fits a 2-core CPU (PointPillars' own 64/128/256 widths need a GPU)
-    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68))
+    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
+                      height_feature=True)
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True)

@@ -4,7 +4,9 @@
 ``pillarize`` groups a batch of clouds into pillars in pure PyTorch (no compiled extensions): a
 dense occupancy table over flat pillar ids gives each point its pillar, ``index_add_`` gives pillar means, and
 each point gets PointPillars' decorated features
-``[x, y, z, (i), x - x_mean, y - y_mean, z - z_mean, x - x_pillar, y - y_pillar]``.
+``[x, y, z, (i), x - x_mean, y - y_mean, z - z_mean, x - x_pillar, y - y_pillar]`` and, with
+``GridConfig.height_feature``, its height above the local ground ``z - z_ground`` (the lowest
+point within ``height_window`` m, a separable min-pool of the pillar minima).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def input_columns(grid: GridConfig) -> int:
 
 def point_features_dim(grid: GridConfig) -> int:
     """Width of the decorated per-point feature."""
-    return input_columns(grid) + 5
+    return input_columns(grid) + 5 + int(grid.height_feature) - int(not grid.absolute_z)
 
 
 def frame_points(frame: Frame, grid: GridConfig) -> np.ndarray:
@@ -80,12 +82,15 @@ class Pillars:
         point_pillar: ``int64 (M,)`` pillar of each point, ``0..P-1``.
         pillar_flat: ``int64 (P,)`` flat canvas index ``b * ny * nx + iy * nx + ix``.
         batch_size: ``B`` clouds.
+        z: ``float32 (M,)`` sensor-frame height of each point (a feature column only with
+            ``GridConfig.absolute_z``).
     """
 
     features: torch.Tensor
     point_pillar: torch.Tensor
     pillar_flat: torch.Tensor
     batch_size: int
+    z: torch.Tensor
 
 
 def pillarize(clouds: list[np.ndarray], grid: GridConfig, device: torch.device | str = "cpu") -> Pillars:
@@ -112,9 +117,30 @@ def pillarize(clouds: list[np.ndarray], grid: GridConfig, device: torch.device |
     mean = mean / cnt.clamp_min(1)[:, None]
     cx = (ix.float() + 0.5) * size + grid.x_range[0]
     cy = (iy.float() + 0.5) * size + grid.y_range[0]
-    feats = torch.cat([pts, pts[:, :3] - mean[inverse],
-                       (pts[:, 0] - cx)[:, None], (pts[:, 1] - cy)[:, None]], 1)
-    return Pillars(feats, inverse, pillar_flat, len(clouds))
+    raw = pts if grid.absolute_z else torch.cat([pts[:, :2], pts[:, 3:]], 1)
+    cols = [raw, pts[:, :3] - mean[inverse], (pts[:, 0] - cx)[:, None], (pts[:, 1] - cy)[:, None]]
+    if grid.height_feature:
+        ground = _window_min(pts[:, 2], inverse, pillar_flat, len(clouds), grid, grid.height_window)
+        cols.append((pts[:, 2] - ground[flat])[:, None])
+    return Pillars(torch.cat(cols, 1), inverse, pillar_flat, len(clouds), pts[:, 2])
+
+
+def _window_min(z: torch.Tensor, point_pillar: torch.Tensor, pillar_flat: torch.Tensor,
+                batch_size: int, grid: GridConfig, window_m: float) -> torch.Tensor:
+    """``(B * ny * nx,)`` lowest point z within a ``window_m`` square around each pillar cell
+    (``+inf`` where no point is in reach); a separable min-pool of the pillar minima."""
+    ny, nx = grid.shape
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        zmin = z.new_full((pillar_flat.shape[0],), float("inf")).index_reduce(
+            0, point_pillar, z.detach(), "amin")
+    canvas = z.new_full((batch_size * ny * nx,), float("inf"))
+    canvas[pillar_flat] = zmin
+    k = max(1, int(round(window_m / grid.pillar_size))) | 1  # odd
+    m = -canvas.view(batch_size, 1, ny, nx)
+    m = F.max_pool2d(m, (k, 1), stride=1, padding=(k // 2, 0))
+    m = F.max_pool2d(m, (1, k), stride=1, padding=(0, k // 2))
+    return -m.reshape(-1)
 
 
 def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m: float) -> torch.Tensor:
@@ -123,7 +149,7 @@ def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m:
     point in reach get their frame's median."""
     ny, nx = grid.shape
     big = 1e4
-    z = pillars.features[:, 2].detach()
+    z = pillars.z.detach()
     n_p = pillars.pillar_flat.shape[0]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)

@@ -27,12 +27,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..records import CLASS_NAMES
+from ..evaluation.waymo import LOOSE_IOU, STRICT_IOU
 from .stages import atomic_write_json, atomic_write_text
 
 SCHEMA = "fast3d.run_results"
 SCHEMA_VERSION = 1
-IOU_SETS = {"strict": {"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5},   # Sec. 4.1
-            "loose": {"Vehicle": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}}
+IOU_SETS = {"strict": STRICT_IOU, "loose": LOOSE_IOU}   # Sec. 4.1
 RANGES = ("0-30", "30-50", "50-75")  # metres, Sec. 4.1
 #: closed-gap goals (percent): the paper's PointRCNN row of Table 1
 GAP_GOALS = {"strict": {"Vehicle": 87.0, "Pedestrian": 62.0, "Cyclist": 66.0},
