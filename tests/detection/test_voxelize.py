@@ -1,6 +1,7 @@
 """Point cropping, field of view and pillarisation."""
 
 import numpy as np
+import pytest
 import torch
 
 from fast3d.detection import GridConfig
@@ -92,3 +93,26 @@ def test_absolute_z_off_drops_the_sensor_height_column_only():
     b[:, 2] -= 0.5
     np.testing.assert_allclose(pillarize([b], grid).features.numpy(), p.features.numpy(), atol=1e-6)
     np.testing.assert_allclose(p.z.numpy(), a[:, 2])
+
+
+def test_run_saved_before_the_height_feature_reads_without_it(tmp_path):
+    import yaml
+    from fast3d.detection.checkpoint import read_run_config
+    from fast3d.detection.config import PRESETS, config_to_dict
+    assert PRESETS["quick"].detector.grid.height_feature and PRESETS["full"].detector.grid.height_feature
+    data = config_to_dict(PRESETS["quick"])
+    data["detector"]["grid"].pop("height_feature")
+    data["detector"]["grid"].pop("absolute_z")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    grid = read_run_config(tmp_path).detector.grid
+    assert grid.height_feature is False and grid.absolute_z is True
+
+
+def test_no_height_input_at_all_is_a_config_error():
+    from fast3d.detection.model import check_config
+    from fast3d.detection.config import DetectorConfig
+    from fast3d.errors import ConfigError
+    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
+                      absolute_z=False)
+    with pytest.raises(ConfigError, match="height_feature"):
+        check_config(DetectorConfig(grid=grid))

@@ -52,10 +52,17 @@ class GridConfig:
     ``z`` alone tells the network neither the ground under an object nor, across sensors, the
     mount height (KITTI-like 1.73 m, Waymo-like 2.2 m); the center head's ``z_reference`` is
     subtracted from the height *target*, but the network never saw it. Runs saved before this
-    field read as ``False`` (the dataclass default); the presets turn it on."""
+    field read as ``False`` (the dataclass default); the presets turn it on. Measured (``quick``,
+    8 epochs on 48 x 10 kitti-like frames, seeds 0 and 1, benchmarks/results/detection.md),
+    mean AP_3D strict without -> with: kitti-like val Vehicle 21.0 -> 31.0, Pedestrian 24.6 ->
+    21.1, Cyclist 86.1 -> 90.7; waymo-like val (source only) Vehicle 0.7 -> 2.0 (loose 30.9 ->
+    31.6), Pedestrian 10.3 -> 8.9 (loose 62.0 -> 71.0)."""
     absolute_z: bool = True
     """feed the sensor-frame ``z`` of each point (PointPillars). ``False`` (with
-    ``height_feature``) drops it, so that no input depends on the sensor's mount height."""
+    ``height_feature``) drops it, so that no input depends on the sensor's mount height.
+    Measured as ``height_feature`` (same runs): no clear difference, kitti-like val Vehicle
+    31.7, Pedestrian 23.3, Cyclist 83.7; waymo-like val Vehicle 2.1 (loose 35.3), Pedestrian
+    8.6 (loose 67.4); kept ``True``, PointPillars' input plus one column."""
     height_window: float = 5.0
     """side of the square window whose lowest point is the ground of ``height_feature``, m (the
     center head's ``ground_window``)."""

@@ -35,6 +35,9 @@ def check_config(cfg: DetectorConfig) -> None:
         raise ConfigError(f"detector: unknown head {cfg.head!r}; known: {sorted(HEADS)}")
     if cfg.grid.pillar_size <= 0:
         raise ConfigError("detector: pillar_size must be > 0")
+    if not cfg.grid.absolute_z and not cfg.grid.height_feature:
+        raise ConfigError("detector: absolute_z: false needs height_feature: true (no input "
+                          "would tell the network how high a point is)")
 
 
 class PillarDetector(nn.Module):
