@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..records import CLASS_NAMES
 from ..evaluation.waymo import LOOSE_IOU, STRICT_IOU
+from ..records import CLASS_NAMES
 from .stages import atomic_write_json, atomic_write_text
 
 SCHEMA = "fast3d.run_results"
