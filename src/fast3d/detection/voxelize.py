@@ -120,46 +120,45 @@ def pillarize(clouds: list[np.ndarray], grid: GridConfig, device: torch.device |
     raw = pts if grid.absolute_z else torch.cat([pts[:, :2], pts[:, 3:]], 1)
     cols = [raw, pts[:, :3] - mean[inverse], (pts[:, 0] - cx)[:, None], (pts[:, 1] - cy)[:, None]]
     if grid.height_feature:
-        ground = _window_min(pts[:, 2], inverse, pillar_flat, len(clouds), grid, grid.height_window)
+        ground = _window_min(_pillar_min(pts[:, 2], inverse, pillar_flat, len(clouds), grid),
+                             _odd_cells(grid.height_window, size)).reshape(-1)
         cols.append((pts[:, 2] - ground[flat])[:, None])
     return Pillars(torch.cat(cols, 1), inverse, pillar_flat, len(clouds), pts[:, 2])
 
 
-def _window_min(z: torch.Tensor, point_pillar: torch.Tensor, pillar_flat: torch.Tensor,
-                batch_size: int, grid: GridConfig, window_m: float) -> torch.Tensor:
-    """``(B * ny * nx,)`` lowest point z within a ``window_m`` square around each pillar cell
-    (``+inf`` where no point is in reach); a separable min-pool of the pillar minima."""
+def _pillar_min(z: torch.Tensor, point_pillar: torch.Tensor, pillar_flat: torch.Tensor,
+                batch_size: int, grid: GridConfig) -> torch.Tensor:
+    """``(B, 1, ny, nx)`` lowest point ``z`` of each pillar, ``+inf`` where a cell is empty."""
     ny, nx = grid.shape
-    with warnings.catch_warnings():
+    z = z.detach()
+    with warnings.catch_warnings():  # index_reduce is "beta" in torch 2.x
         warnings.simplefilter("ignore", UserWarning)
         zmin = z.new_full((pillar_flat.shape[0],), float("inf")).index_reduce(
-            0, point_pillar, z.detach(), "amin")
+            0, point_pillar, z, "amin")
     canvas = z.new_full((batch_size * ny * nx,), float("inf"))
     canvas[pillar_flat] = zmin
-    k = max(1, int(round(window_m / grid.pillar_size))) | 1  # odd
-    m = -canvas.view(batch_size, 1, ny, nx)
-    m = F.max_pool2d(m, (k, 1), stride=1, padding=(k // 2, 0))
-    m = F.max_pool2d(m, (1, k), stride=1, padding=(0, k // 2))
-    return -m.reshape(-1)
+    return canvas.view(batch_size, 1, ny, nx)
+
+
+def _window_min(m: torch.Tensor, k: int) -> torch.Tensor:
+    """Minimum of ``m (B, 1, H, W)`` over the ``k x k`` window (odd ``k``) around each cell,
+    stride 1; separable (a column then a row pass)."""
+    m = F.max_pool2d(-m, (k, 1), stride=1, padding=(k // 2, 0))
+    return -F.max_pool2d(m, (1, k), stride=1, padding=(0, k // 2))
+
+
+def _odd_cells(window_m: float, cell_m: float) -> int:
+    """Odd number of ``cell_m`` cells spanning about ``window_m``."""
+    return max(1, int(round(window_m / cell_m))) | 1
 
 
 def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m: float) -> torch.Tensor:
     """``(B, 1, ny / stride, nx / stride)`` local ground height: the lowest point z within a
     ``window_m`` square around each output cell (min-pooling of per-pillar minima); cells with no
     point in reach get their frame's median."""
-    ny, nx = grid.shape
-    big = 1e4
-    z = pillars.z.detach()
-    n_p = pillars.pillar_flat.shape[0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        zmin = z.new_full((n_p,), big).index_reduce(0, pillars.point_pillar, z, "amin")
-    canvas = z.new_full((pillars.batch_size * ny * nx,), big)
-    canvas[pillars.pillar_flat] = zmin
-    m = canvas.view(pillars.batch_size, 1, ny, nx)
+    m = _pillar_min(pillars.z, pillars.point_pillar, pillars.pillar_flat, pillars.batch_size, grid)
     m = -F.max_pool2d(-m, stride, stride)
-    k = max(1, int(round(window_m / (grid.pillar_size * stride)))) | 1  # odd
-    m = -F.max_pool2d(-m, k, stride=1, padding=k // 2)
-    m = torch.where(m >= big / 2, torch.full_like(m, float("nan")), m)
+    m = _window_min(m, _odd_cells(window_m, grid.pillar_size * stride))
+    m = torch.where(torch.isinf(m), torch.full_like(m, float("nan")), m)
     fill = torch.nan_to_num(m.flatten(1).nanmedian(1).values, nan=0.0)  # (B,)
     return torch.where(torch.isnan(m), fill[:, None, None, None], m)
