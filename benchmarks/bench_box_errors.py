@@ -27,6 +27,7 @@ import torch
 
 from bench_detection import ap_table, load_gt, run_detector
 from fast3d.detection import load_detector
+from fast3d.detection.voxelize import in_fov
 from fast3d.evaluation import evaluate_sequences
 from fast3d.evaluation.waymo import STRICT_IOU as STRICT
 from fast3d.geometry import iou_pairs
@@ -42,8 +43,7 @@ def matched_pairs(gt: dict, pred: dict, cls: str, match_m: float, fov_deg: float
     gs, ps = [], []
     for sid in gt:
         for g, p in zip(gt[sid], pred[sid]):
-            az = np.degrees(np.abs(np.arctan2(g.boxes[:, 1], g.boxes[:, 0])))
-            gb = g.boxes[(g.classes == cls) & (g.num_points != 0) & (az <= fov_deg)]
+            gb = g.boxes[(g.classes == cls) & (g.num_points != 0) & in_fov(g.boxes[:, :2], fov_deg)]
             pb = p.boxes[p.classes == cls]
             if not len(gb) or not len(pb):
                 continue

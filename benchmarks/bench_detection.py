@@ -34,6 +34,7 @@ import torch
 from fast3d.data import open_dataset
 from fast3d.detection import (DatasetSamples, TTAConfig, calibrate_run, detect_tta, load_calibration,
                               load_config, load_detector, train_detector, with_head)
+from fast3d.detection.voxelize import in_fov
 from fast3d.evaluation import evaluate_sequences
 from fast3d.geometry import iou_3d
 
@@ -91,8 +92,7 @@ def vehicle_recall(gt: dict, pred: dict, score: float = 0.8, iou: float = 0.7,
     for sid in gt:
         for g, p in zip(gt[sid], pred[sid]):
             sel = (g.classes == "Vehicle") & (g.num_points != 0)
-            az = np.degrees(np.abs(np.arctan2(g.boxes[:, 1], g.boxes[:, 0])))
-            sel &= (az <= fov) & (np.linalg.norm(g.boxes[:, :3], axis=1) < max_range)
+            sel &= in_fov(g.boxes[:, :2], fov) & (np.linalg.norm(g.boxes[:, :3], axis=1) < max_range)
             gb = g.boxes[sel]
             pb = p.boxes[(p.classes == "Vehicle") & (p.scores >= score)]
             total += len(gb)

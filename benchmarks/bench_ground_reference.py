@@ -22,7 +22,8 @@ import numpy as np
 
 from bench_detection import load_gt
 from fast3d.detection import load_config
-from fast3d.detection.voxelize import crop_points, frame_points, ground_height_map, pillarize
+from fast3d.detection.voxelize import (crop_points, frame_points, ground_height_map, in_fov,
+                                      pillarize)
 from fast3d.records import CLASS_NAMES
 
 
@@ -37,8 +38,7 @@ def bottom_offsets(frames: dict, windows: list[float], stride: int = 2) -> dict[
             pil = pillarize([crop_points(frame_points(f, grid), grid, grid.detect_fov_deg)], grid)
             refs = [ground_height_map(pil, grid, stride, w)[0, 0].numpy() for w in windows]
             b = f.boxes
-            az = np.degrees(np.abs(np.arctan2(b.boxes[:, 1], b.boxes[:, 0])))
-            sel = (b.num_points > 0) & (az <= 45.0)
+            sel = (b.num_points > 0) & in_fov(b.boxes[:, :2], 45.0)
             bx, cl = b.boxes[sel], b.classes[sel]
             ix = np.floor((bx[:, 0] - grid.x_range[0]) / res).astype(int)
             iy = np.floor((bx[:, 1] - grid.y_range[0]) / res).astype(int)
