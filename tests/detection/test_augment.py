@@ -72,16 +72,35 @@ def _flat_scene(ground_z, box=None, seed=0):
 def test_ground_aligned_sampling_keeps_height_above_local_ground():
     from fast3d.detection.augment import local_ground
     src = _flat_scene(-1.7, [20.0, 5.0, -0.9, 4.0, 1.8, 1.6, 0.3])
-    db = GTDatabase.build([src], min_points=5, ground_window=5.0)
+    db = GTDatabase.build([src], min_points=5, ground=5.0)
     assert db.ground == pytest.approx([-1.7])
     cloud, none = _flat_scene(-0.7, seed=1)  # a street 1 m higher where the object lands
     assert local_ground(cloud, np.array([[20.0, 5.0], [100.0, 0.0]]), 5.0)[0] == pytest.approx(-0.7)
     assert np.isnan(local_ground(cloud, np.array([[100.0, 0.0]]), 5.0)[0])
     rng = np.random.default_rng(0)
-    pts, out = gt_sample(cloud, none, db, ("Vehicle",), (1,), rng, ground_window=5.0)
+    pts, out = gt_sample(cloud, none, db, ("Vehicle",), (1,), rng, ground=5.0)
     assert out.boxes[0, 2] == pytest.approx(0.1)  # -0.9 + 1.0: 0.8 m above the new ground
     added = pts[len(cloud):]
     assert added[:, 2].min() == pytest.approx(-0.7 + 0.8 - 0.8 * 0.98, abs=0.02)
     # SECOND's paste (no window) keeps the original height, buried in the higher street
     pts, out = gt_sample(cloud, none, db, ("Vehicle",), (1,), np.random.default_rng(0))
     assert out.boxes[0, 2] == pytest.approx(-0.9)
+
+
+def test_ground_aligned_sampling_uses_the_detectors_flat_mean_ground():
+    from dataclasses import replace
+    from fast3d.detection.augment import ground_function
+    from fast3d.detection.config import PRESETS
+    det = PRESETS["full"].detector
+    rng = np.random.default_rng(3)
+    def street(z, n=20000):  # noisy returns: their minimum lies ~0.1 m below the street
+        return np.column_stack([rng.uniform(5, 40, n), rng.uniform(-15, 15, n),
+                                z + rng.normal(0, 0.03, n)]).astype(np.float32)
+    from synthetic import box_surface_points
+    box = np.array([20.0, 5.0, -0.9, 4.0, 1.8, 1.6, 0.3])
+    src = (np.concatenate([street(-1.7), box_surface_points(box, rng, 200).astype(np.float32)]),
+           Boxes(box[None], np.array(["Vehicle"])))
+    g_flat = GTDatabase.build([src], 5, ground_function(det)).ground
+    g_min = GTDatabase.build([src], 5, ground_function(replace(det, ground_method="min"))).ground
+    assert g_flat[0] == pytest.approx(-1.7, abs=0.01)
+    assert g_min[0] < -1.7 - 0.08

@@ -116,3 +116,60 @@ def test_no_height_input_at_all_is_a_config_error():
                       absolute_z=False)
     with pytest.raises(ConfigError, match="height_feature"):
         check_config(DetectorConfig(grid=grid))
+
+
+def _noisy_street_with_car(seed=0, ground=-1.7, sigma=0.03):
+    """A flat street with range-like noise and a car (1.5 m tall box of surface points) at x=20."""
+    rng = np.random.default_rng(seed)
+    g = np.column_stack([rng.uniform(10, 30, 20000), rng.uniform(-8, 8, 20000),
+                         ground + rng.normal(0, sigma, 20000)])
+    car = (np.abs(g[:, 0] - 20) < 2.2) & (np.abs(g[:, 1]) < 1.0)  # the car hides its ground
+    roof = np.column_stack([rng.uniform(18, 22, 800), rng.uniform(-0.9, 0.9, 800),
+                            np.full(800, ground + 1.5)])
+    side = np.column_stack([rng.uniform(18, 22, 800), np.full(800, -0.9),
+                            rng.uniform(ground + 0.3, ground + 1.5, 800)])
+    return np.concatenate([g[~car], roof, side]).astype(np.float32)
+
+
+def test_flat_mean_ground_is_unbiased_where_the_window_minimum_is_not():
+    from fast3d.detection.voxelize import ground_at, ground_height_map
+    grid = GridConfig(pillar_size=0.32, x_range=(0.0, 40.96), y_range=(-10.24, 10.24))
+    pts = _noisy_street_with_car()
+    pil = pillarize([pts], grid)
+    lo = ground_height_map(pil, grid, 2, 12.0, "min")
+    fm = ground_height_map(pil, grid, 2, 12.0, "flat_mean")
+    iy, ix = int((0.0 + 10.24) / 0.64), int(20.0 / 0.64)  # output cell under the car
+    assert float(lo[0, 0, iy, ix]) < -1.7 - 0.08  # the lowest of thousands of noisy returns
+    assert float(fm[0, 0, iy, ix]) == pytest.approx(-1.7, abs=0.01)  # roof and sides not counted
+    g = ground_at(pts, np.array([[20.0, 0.0], [100.0, 0.0]]), grid, 12.0)
+    assert g[0] == pytest.approx(-1.7, abs=0.01) and np.isnan(g[1])
+    with pytest.raises(ValueError, match="ground method"):
+        ground_height_map(pil, grid, 2, 12.0, "median")
+
+
+def test_flat_mean_ground_falls_back_to_the_window_minimum_without_flat_pillars():
+    from fast3d.detection.voxelize import ground_height_map
+    grid = GridConfig(pillar_size=1.0, x_range=(0.0, 8.0), y_range=(-4.0, 4.0))
+    # one pillar whose points span 1 m (not flat): the minimum stands for the ground
+    pts = np.array([[0.5, -3.5, -2.0], [0.5, -3.5, -1.0]], np.float32)
+    m = ground_height_map(pillarize([pts], grid), grid, 2, 2.0, "flat_mean")
+    assert m[0, 0, 0, 0] == -2.0
+
+
+def test_run_saved_before_the_ground_method_keeps_the_window_minimum(tmp_path):
+    import yaml
+    from fast3d.detection.checkpoint import read_run_config
+    from fast3d.detection.config import PRESETS, config_to_dict
+    from fast3d.detection.model import check_config
+    from fast3d.errors import ConfigError
+    assert all(PRESETS[p].detector.ground_method == "flat_mean" for p in ("quick", "full"))
+    data = config_to_dict(PRESETS["quick"])
+    for k in ("ground_method", "ground_band", "ground_flat"):
+        data["detector"].pop(k)
+    data["detector"]["ground_window"] = 5.0
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    det = read_run_config(tmp_path).detector
+    assert det.ground_method == "min" and det.ground_window == 5.0
+    from dataclasses import replace
+    with pytest.raises(ConfigError, match="ground_method"):
+        check_config(replace(det, ground_method="median"))

@@ -6,9 +6,10 @@ Each transform takes a cloud ``float32 (N, C)`` (x, y, z first), its ``Boxes`` (
 :class:`GTDatabase` (SECOND / PV-RCNN ground-truth sampling) holds the points of every labelled
 object of the training set with at least ``min_points`` points; :func:`gt_sample` pastes random
 database objects that do not overlap (BEV) any box of the frame, after removing the frame's
-points inside them. With a ``ground_window`` (``AugmentConfig.ground_aligned``) a pasted object is
-moved vertically so that it keeps the height above the local ground (the lowest point within the
-window, :func:`local_ground`) it had in its own frame: SECOND pastes at the original z, which on
+points inside them. With a ``ground`` (``AugmentConfig.ground_aligned``) a pasted object is
+moved vertically so that it keeps the height above the local ground it had in its own frame (the
+detector's own ground, :func:`ground_function`; a number: the lowest point within that window,
+:func:`local_ground`): SECOND pastes at the original z, which on
 sloped streets leaves objects floating or buried (OpenPCDet's KITTI road-plane option fixes the
 same thing with fitted planes).
 """
@@ -16,12 +17,34 @@ same thing with fitted planes).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
+from typing import Callable, Union
 
 import numpy as np
 
 from ..geometry import point_indices_in_boxes, wrap_yaw
 from ..records import Boxes
-from .config import AugmentConfig
+from .config import AugmentConfig, DetectorConfig
+from .voxelize import ground_at
+
+#: ``ground(cloud (N, C), xy (K, 2)) -> float64 (K,)`` local ground heights (NaN: unknown), or a
+#: window side in m (the lowest point within it, :func:`local_ground`)
+Ground = Union[Callable[[np.ndarray, np.ndarray], np.ndarray], float]
+
+
+def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The local ground of ``det``'s center head (``ground_method``, ``ground_window``) as a
+    function of a cloud inside the grid and query points, for ground-aligned GT sampling."""
+    if det.ground_method == "min":
+        return partial(local_ground, window=det.ground_window)
+    return partial(ground_at, grid=det.grid, window_m=det.ground_window, method=det.ground_method,
+                   band=det.ground_band, flat=det.ground_flat)
+
+
+def _ground_fn(ground: Ground | None):
+    if ground is None or callable(ground):
+        return ground
+    return partial(local_ground, window=float(ground))
 
 
 @dataclass(frozen=True)
@@ -47,10 +70,11 @@ class GTDatabase:
         return self.boxes.shape[0]
 
     @staticmethod
-    def build(samples, min_points: int = 5, ground_window: float | None = None) -> "GTDatabase":
-        """From ``(cloud (N, C), Boxes)`` pairs; ``ground_window`` (m): also record each object's
-        local ground height (:func:`local_ground`)."""
-        boxes, classes, pts, counts, ground = [], [], [], [], []
+    def build(samples, min_points: int = 5, ground: Ground | None = None) -> "GTDatabase":
+        """From ``(cloud (N, C), Boxes)`` pairs; with ``ground`` also record each object's local
+        ground height (a function or a window side, see :data:`Ground`)."""
+        ground_fn = _ground_fn(ground)
+        boxes, classes, pts, counts, heights = [], [], [], [], []
         ncol = 3
         for cloud, b in samples:
             ncol = cloud.shape[1]
@@ -59,8 +83,8 @@ class GTDatabase:
             indptr, idx = point_indices_in_boxes(cloud, b.boxes)
             n = np.diff(indptr)
             keep = np.flatnonzero(n >= min_points)
-            if ground_window is not None and len(keep):
-                ground.append(local_ground(cloud, b.boxes[keep, :2], ground_window))
+            if ground_fn is not None and len(keep):
+                heights.append(ground_fn(cloud, b.boxes[keep, :2]))
             for k in keep:
                 boxes.append(b.boxes[k])
                 classes.append(b.classes[k])
@@ -69,8 +93,8 @@ class GTDatabase:
         indptr = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=indptr[1:])
         g = None
-        if ground_window is not None:
-            g = np.concatenate(ground) if ground else np.zeros(0)
+        if ground_fn is not None:
+            g = np.concatenate(heights) if heights else np.zeros(0)
         return GTDatabase(np.asarray(boxes, np.float64).reshape(-1, 7),
                           np.asarray(classes, "<U10"),
                           np.concatenate(pts).astype(np.float32) if pts else np.zeros((0, ncol), np.float32),
@@ -79,7 +103,7 @@ class GTDatabase:
 
 def local_ground(cloud: np.ndarray, xy: np.ndarray, window: float) -> np.ndarray:
     """``float64 (K,)`` lowest point z of ``cloud`` within the ``window`` m square around each of
-    ``xy (K, 2)`` (the detector's local-ground definition, ``DetectorConfig.ground_window``);
+    ``xy (K, 2)`` (the detector's local ground with ``DetectorConfig.ground_method="min"``);
     NaN where no point is in reach."""
     out = np.full(len(xy), np.nan)
     if len(cloud) == 0:
@@ -117,9 +141,9 @@ def inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[str, ...],
               counts: tuple[int, ...], rng: np.random.Generator,
-              ground_window: float | None = None) -> tuple[np.ndarray, Boxes]:
+              ground: Ground | None = None) -> tuple[np.ndarray, Boxes]:
     """Fill the frame up to ``counts[c]`` objects of class ``classes[c]`` from ``db``; with
-    ``ground_window`` (and ``db.ground``) each keeps its height above the local ground."""
+    ``ground`` (and ``db.ground``) each keeps its height above the local ground."""
     if len(db) == 0:
         return cloud, boxes
     picks = []
@@ -148,8 +172,9 @@ def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[st
     inside = inside_any(cloud, new_boxes)
     cloud = cloud[~inside]
     new_pts = [db.points[db.indptr[k]:db.indptr[k + 1]] for k in acc]
-    if ground_window is not None and db.ground is not None:
-        dz = local_ground(cloud, new_boxes[:, :2], ground_window) - db.ground[acc]
+    ground_fn = _ground_fn(ground)
+    if ground_fn is not None and db.ground is not None:
+        dz = ground_fn(cloud, new_boxes[:, :2]) - db.ground[acc]
         dz = np.where(np.isfinite(dz), dz, 0.0)
         new_boxes[:, 2] += dz
         new_pts = [p.copy() for p in new_pts]
@@ -189,10 +214,10 @@ def global_augment(cloud: np.ndarray, boxes: Boxes, cfg: AugmentConfig,
 
 def augment(cloud: np.ndarray, boxes: Boxes, cfg: AugmentConfig, db: GTDatabase | None,
             classes: tuple[str, ...], rng: np.random.Generator,
-            ground_window: float | None = None) -> tuple[np.ndarray, Boxes]:
-    """GT sampling (when ``db`` is given and enabled; ground-aligned with ``ground_window`` when
+            ground: Ground | None = None) -> tuple[np.ndarray, Boxes]:
+    """GT sampling (when ``db`` is given and enabled; ground-aligned with ``ground`` when
     ``cfg.ground_aligned``) then the global transforms."""
     if cfg.gt_sampling and db is not None:
-        gw = ground_window if cfg.ground_aligned else None
-        cloud, boxes = gt_sample(cloud, boxes, db, classes, cfg.sample_counts, rng, gw)
+        g = ground if cfg.ground_aligned else None
+        cloud, boxes = gt_sample(cloud, boxes, db, classes, cfg.sample_counts, rng, g)
     return global_augment(cloud, boxes, cfg, rng)

@@ -65,7 +65,7 @@ class GridConfig:
     8.6 (loose 67.4); kept ``True``, PointPillars' input plus one column."""
     height_window: float = 5.0
     """side of the square window whose lowest point is the ground of ``height_feature``, m (the
-    center head's ``ground_window``)."""
+    center head's ``ground_window`` before session 6; the point feature keeps the minimum)."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -144,7 +144,26 @@ class DetectorConfig:
     """center head: regress the box centre height above the local ground (the lowest point within
     ``ground_window`` m) instead of in the sensor frame; robust to slopes and sensor heights."""
     ground_window: float = 5.0
-    """side of the square window the local ground is the lowest point of, m."""
+    """side of the square window the local ground is taken from, m."""
+    ground_method: Literal["min", "flat_mean"] = "min"
+    """the local ground of ``z_reference`` and of ground-aligned GT sampling
+    (:func:`~fast3d.detection.voxelize.ground_height_map`). ``min``: the lowest point within
+    ``ground_window``; ``flat_mean``: the mean height of the flat pillars near the bottom of the
+    window (``ground_flat``, ``ground_band``), the lowest point where there is none. Runs saved
+    before this field read as ``min`` (the dataclass default); the presets use ``flat_mean``
+    over 12 m. The lowest of hundreds of noisy returns lies below the ground, and a car hides the
+    ground under and behind it, so the minimum scatters around the ground under an object. No
+    model involved (``benchmarks/bench_ground_reference.py``, kitti-like val, 573 vehicles), the
+    mean absolute deviation of the vehicles' box bottoms from the reference (its median offset
+    removed): ``min`` 5 m 0.098 m (the ``full`` model's vehicle z error was 0.097 m), 12 m 0.063;
+    ``flat_mean`` 5 m 0.081, 12 m 0.037. Pedestrians: 0.31-0.37 m with every reference (they
+    stand on curbs, slabs and in front of walls); cyclists 0.002-0.009."""
+    ground_band: float = 0.2
+    """``flat_mean``: a ground pillar's lowest point lies at most this far above the lowest point
+    within ``ground_window`` of it, m (the sidewalk slabs are 0.15 m)."""
+    ground_flat: float = 0.15
+    """``flat_mean``: a ground pillar's points span at most this height, m (a car roof is flat
+    too, but lies more than ``ground_band`` above the road)."""
     min_radius: int = 2
     """smallest heatmap Gaussian radius, output cells (CenterPoint)."""
     gaussian_overlap: float = 0.1
@@ -170,8 +189,8 @@ class AugmentConfig:
     min_points: int = 5
     """fewest points an object needs to enter the database."""
     ground_aligned: bool = True
-    """move each pasted object vertically so it keeps its height above the local ground (lowest
-    point within ``DetectorConfig.ground_window``) of the frame it came from. SECOND pastes at
+    """move each pasted object vertically so it keeps its height above the local ground (the
+    center head's, ``DetectorConfig.ground_method``) of the frame it came from. SECOND pastes at
     the original z; the kitti-like streets slope by up to 1 m, so pasted objects floated or were
     buried against the center head's local-ground height target (measured before: Pedestrian z
     error +0.26 m mean on kitti-like val, +0.10 m on the training frames themselves, strict AP
@@ -217,10 +236,12 @@ def _quick() -> TrainConfig:
     # 43.1 / 74.4; this, 6 epochs, 512 s: 23.1 / 84.5, 10.0 / 56.6, 52.6 / 94.3; `full`, 5
     # epochs, 754 s: 25.7 / 82.9, 17.4 / 55.2, 68.1 / 95.4. benchmarks/results/detection.md)
     # (height_feature: see GridConfig; measured on this preset, session 5)
+    # (ground_method / ground_window: see DetectorConfig)
     grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
                       height_feature=True)
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
-                                               z_reference=True), epochs=8)
+                                               z_reference=True, ground_method="flat_mean",
+                                               ground_window=12.0), epochs=8)
 
 
 def _full() -> TrainConfig:
@@ -230,7 +251,8 @@ def _full() -> TrainConfig:
                       height_feature=True)
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
-                         regression_weight=1.0, z_reference=True)
+                         regression_weight=1.0, z_reference=True, ground_method="flat_mean",
+                         ground_window=12.0)
     return TrainConfig(detector=det, epochs=12, batch_size=4, lr=3e-3)
 
 

@@ -35,6 +35,9 @@ def check_config(cfg: DetectorConfig) -> None:
         raise ConfigError(f"detector: unknown head {cfg.head!r}; known: {sorted(HEADS)}")
     if cfg.grid.pillar_size <= 0:
         raise ConfigError("detector: pillar_size must be > 0")
+    if cfg.ground_method not in ("min", "flat_mean"):
+        raise ConfigError(f"detector: ground_method must be 'min' or 'flat_mean', got "
+                          f"{cfg.ground_method!r}")
     if not cfg.grid.absolute_z and not cfg.grid.height_feature:
         raise ConfigError("detector: absolute_z: false needs height_feature: true (no input "
                           "would tell the network how high a point is)")
@@ -56,8 +59,9 @@ class PillarDetector(nn.Module):
         pillars = pillarize(clouds, self.cfg.grid, dev)
         out = self.head(self.backbone(self.encoder(pillars)))
         if self.cfg.z_reference and self.cfg.head == "center":
-            out["z_ref"] = ground_height_map(pillars, self.cfg.grid, self.backbone.stride,
-                                             self.cfg.ground_window)
+            c = self.cfg
+            out["z_ref"] = ground_height_map(pillars, c.grid, self.backbone.stride, c.ground_window,
+                                             c.ground_method, c.ground_band, c.ground_flat)
         return out
 
     def loss(self, clouds: list[np.ndarray], boxes: list[Boxes]) -> dict[str, torch.Tensor]:

@@ -152,13 +152,81 @@ def _odd_cells(window_m: float, cell_m: float) -> int:
     return max(1, int(round(window_m / cell_m))) | 1
 
 
-def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m: float) -> torch.Tensor:
-    """``(B, 1, ny / stride, nx / stride)`` local ground height: the lowest point z within a
-    ``window_m`` square around each output cell (min-pooling of per-pillar minima); cells with no
-    point in reach get their frame's median."""
+def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m: float,
+                      method: str = "min", band: float = 0.2, flat: float = 0.15) -> torch.Tensor:
+    """``(B, 1, ny / stride, nx / stride)`` local ground height around each output cell; cells
+    with no point in reach get their frame's median.
+
+    ``method="min"``: the lowest point within a ``window_m`` square (min-pooling of the per-pillar
+    minima). ``"flat_mean"``: the mean height of the *ground pillars* within the window, pillars
+    whose points span at most ``flat`` m and whose lowest point lies at most ``band`` m above
+    the lowest point within ``window_m`` of that pillar (a box filter; separable); the lowest point
+    where the window holds no ground pillar. The lowest point of a window is the lowest of
+    hundreds of noisy returns, and a car hides the ground under and behind it, so that minimum
+    scatters (see ``DetectorConfig.ground_method``).
+    """
     m = _pillar_min(pillars.z, pillars.point_pillar, pillars.pillar_flat, pillars.batch_size, grid)
-    m = -F.max_pool2d(-m, stride, stride)
-    m = _window_min(m, _odd_cells(window_m, grid.pillar_size * stride))
+    if method == "flat_mean":
+        k = _odd_cells(window_m, grid.pillar_size)
+        lowest = _window_min(m, k)
+        zmean, zspan = _pillar_mean_span(pillars, grid)
+        ground = torch.isfinite(m) & (m <= lowest + band) & (zspan <= flat)
+        num = _box_sum(torch.where(ground, zmean, torch.zeros_like(zmean)), k)
+        den = _box_sum(ground.to(zmean.dtype), k)
+        m = torch.where(den > 0.5, num / den.clamp_min(1.0), lowest)
+        m = -F.max_pool2d(-m, stride, stride)
+    elif method == "min":
+        m = -F.max_pool2d(-m, stride, stride)
+        m = _window_min(m, _odd_cells(window_m, grid.pillar_size * stride))
+    else:
+        raise ValueError(f"ground method must be 'min' or 'flat_mean', got {method!r}")
     m = torch.where(torch.isinf(m), torch.full_like(m, float("nan")), m)
     fill = torch.nan_to_num(m.flatten(1).nanmedian(1).values, nan=0.0)  # (B,)
     return torch.where(torch.isnan(m), fill[:, None, None, None], m)
+
+
+def _pillar_mean_span(pillars: Pillars, grid: GridConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(B, 1, ny, nx)`` mean point height and height span (max - min) of each pillar
+    (``+inf`` span where a cell is empty)."""
+    ny, nx = grid.shape
+    z, inv = pillars.z.detach(), pillars.point_pillar
+    n_p = pillars.pillar_flat.shape[0]
+    cnt = z.new_zeros(n_p).index_add_(0, inv, torch.ones_like(z))
+    mean = z.new_zeros(n_p).index_add_(0, inv, z) / cnt.clamp_min(1.0)
+    with warnings.catch_warnings():  # index_reduce is "beta" in torch 2.x
+        warnings.simplefilter("ignore", UserWarning)
+        zmax = z.new_full((n_p,), -float("inf")).index_reduce(0, inv, z, "amax")
+        zmin = z.new_full((n_p,), float("inf")).index_reduce(0, inv, z, "amin")
+    size = pillars.batch_size * ny * nx
+    mean_c = z.new_zeros(size)
+    mean_c[pillars.pillar_flat] = mean
+    span_c = z.new_full((size,), float("inf"))
+    span_c[pillars.pillar_flat] = zmax - zmin
+    shape = (pillars.batch_size, 1, ny, nx)
+    return mean_c.view(shape), span_c.view(shape)
+
+
+def _box_sum(v: torch.Tensor, k: int) -> torch.Tensor:
+    """Sum of ``v (B, 1, H, W)`` over the ``k x k`` window around each cell (odd ``k``, zero
+    outside), separable."""
+    v = F.avg_pool2d(v, (k, 1), stride=1, padding=(k // 2, 0), count_include_pad=True) * k
+    return F.avg_pool2d(v, (1, k), stride=1, padding=(0, k // 2), count_include_pad=True) * k
+
+
+def ground_at(cloud: np.ndarray, xy: np.ndarray, grid: GridConfig, window_m: float,
+              method: str = "flat_mean", band: float = 0.2, flat: float = 0.15) -> np.ndarray:
+    """``float64 (K,)`` the ground of :func:`ground_height_map` (at pillar resolution) of one
+    cloud (inside the grid) under each of ``xy (K, 2)``; NaN where ``xy`` is off the grid (the
+    cloud's median ground where no point is in reach)."""
+    out = np.full(len(xy), np.nan)
+    if len(cloud) == 0 or len(xy) == 0:
+        return out
+    gm = ground_height_map(pillarize([np.ascontiguousarray(cloud[:, :input_columns(grid)],
+                                                           dtype=np.float32)], grid),
+                           grid, 1, window_m, method, band, flat)[0, 0].numpy()
+    ny, nx = grid.shape
+    ix = np.floor((xy[:, 0] - grid.x_range[0]) / grid.pillar_size).astype(np.int64)
+    iy = np.floor((xy[:, 1] - grid.y_range[0]) / grid.pillar_size).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    out[ok] = gm[iy[ok], ix[ok]]
+    return out
