@@ -137,3 +137,31 @@ def test_heading_follows_motion_and_static_majority(make_tracks):
     off = RefinementConfig(heading_from_motion=False)
     out, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1, off)
     assert np.cos(out.boxes[0, 6]) < 0
+
+
+def test_sideways_moving_track_takes_its_flow_direction_with_a_tolerance(make_tracks):
+    # moving along +y at 10 m/s; the first detection (kept by the 30 deg gate) points along +x
+    rows = [{"track": 0, "frame": f, "box": [0, 1.0 * f, 0, 4, 2, 1.5, 0.05],
+             "vel": [0.0, 10.0, 0]} for f in range(5)]
+    # a track within the tolerance keeps its own heading (0.3 rad off its course)
+    rows += [{"track": 1, "frame": f, "box": [20, 1.0 * f, 0, 4, 2, 1.5, np.pi / 2 - 0.3],
+              "vel": [0.0, 10.0, 0]} for f in range(5)]
+    ts = make_tracks(rows)
+    off = RefinementConfig(motion_heading_tolerance_deg=None)  # only the 180 deg turn
+    out, _ = correct_tracks(ts, np.arange(20) * 0.1, off)
+    np.testing.assert_allclose(out.boxes[out.row_track == 0, 6], 0.05)
+    tol = RefinementConfig()  # 30 deg
+    out, _ = correct_tracks(ts, np.arange(20) * 0.1, tol)
+    np.testing.assert_allclose(out.boxes[out.row_track == 0, 6], np.pi / 2, atol=1e-9)
+    np.testing.assert_allclose(out.boxes[out.row_track == 1, 6], np.pi / 2 - 0.3, atol=1e-9)
+    # driving backwards along the box axis is not sideways: the 180 deg rule alone applies
+    back = make_tracks([{"track": 0, "frame": f, "box": [0, 1.0 * f, 0, 4, 2, 1.5, -np.pi / 2],
+                         "vel": [0.0, 10.0, 0]} for f in range(5)])
+    out, _ = correct_tracks(back, np.arange(20) * 0.1, tol)
+    np.testing.assert_allclose(np.cos(out.boxes[:, 6] - np.pi / 2), 1.0, atol=1e-9)
+    # pedestrians are not turned (motion_heading_classes)
+    ped = make_tracks([{**r, "cls": "Pedestrian"} for r in rows[:5]])
+    out, _ = correct_tracks(ped, np.arange(20) * 0.1, tol)
+    np.testing.assert_allclose(out.boxes[:, 6], 0.05)
+    with pytest.raises(ConfigError, match="motion_heading_tolerance_deg"):
+        RefinementConfig(motion_heading_tolerance_deg=95.0)

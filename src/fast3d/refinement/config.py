@@ -56,6 +56,20 @@ class RefinementConfig:
     """Turn a moving track's boxes by 180 deg when most of its moving frames point against its
     flow velocity (not in the paper: a flipped first detection otherwise stays flipped, as the
     tracker only accepts heading changes < 30 deg; IoU is blind to it, training is not)."""
+    motion_heading_tolerance_deg: float | None = 30.0
+    """With ``heading_from_motion``: a moving track of ``motion_heading_classes`` whose box axis
+    differs from its flow direction by more than this (deg, modulo 180; the paper's 30 deg
+    orientation gate) in most of its moving frames takes the flow direction as heading there
+    (not in the paper: a first detection turned sideways otherwise keeps the whole track
+    sideways, as the tracker only accepts heading changes < 30 deg; such a track misses every
+    ground-truth box at IoU 0.5). ``None``: only the 180 deg turn. Measured (session 6,
+    benchmarks/results/pseudo_labels.md, the session-5 source model's TTA detections, 4 x 100
+    waymo-like frames, GT flow): final Vehicle labels at IoU 0.7 P / R 43.9 / 35.6 -> 46.0 /
+    37.3 % (loose 92.3 / 75.0 -> 94.8 / 77.0); ICP flow 43.3 / 33.0 -> 45.5 / 34.7; on a
+    ``fast3d run``'s 8 x 20 target frames (ICP) also Cyclist recall at IoU 0.5 50 -> 97.5 %."""
+    motion_heading_classes: tuple[str, ...] = ("Vehicle", "Cyclist")
+    """Classes ``motion_heading_tolerance_deg`` turns: the rigid, elongated ones (a pedestrian's
+    box is nearly square and its flow is its limbs' as much as its course)."""
     trim_empty_tails: bool = True
     """Drop a track's trailing boxes after its last detection that hold no object point (not
     ground, upper 70 % of the box: ``TrackSet.object_points``; not in the paper; see :func:`fast3d.refinement.correction.trim_empty_tails`)."""
@@ -160,6 +174,8 @@ class RefinementConfig:
                   ("size_top_k", self.size_top_k >= 1),
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),
+                  ("motion_heading_tolerance_deg", self.motion_heading_tolerance_deg is None
+                   or 0 < self.motion_heading_tolerance_deg < 90),
                   ("recovery_min_detections", self.recovery_min_detections >= 2),
                   ("recovery_iou", 0 < self.recovery_iou <= 1),
                   ("recovery_match_fraction", 0 < self.recovery_match_fraction <= 1),

@@ -6,7 +6,9 @@
 - Static vehicles: mean position and heading of their detections applied to every box, since
   a rigid static object cannot move (heading: the axis most detections agree on).
 - Not in the paper (``RefinementConfig.heading_from_motion``): a moving track whose heading points
-  against its flow velocity is turned by 180 deg.
+  against its flow velocity is turned by 180 deg; a moving vehicle or cyclist track whose box
+  axis lies more than 30 deg off its flow direction takes that direction
+  (``motion_heading_tolerance_deg``).
 
 All tracks are corrected at once with grouped (per-track) numpy reductions.
 """
@@ -111,7 +113,9 @@ def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = 
         boxes[sr, :3] = pos[t[sr]]
         boxes[sr, 6] = yaw[t[sr]]
     if cfg.heading_from_motion:
-        boxes[:, 6] = _heading_from_motion(tracks, boxes[:, 6], ~static, cfg.static_speed)
+        sideways = np.isin(tracks.classes, cfg.motion_heading_classes)
+        boxes[:, 6] = _heading_from_motion(tracks, boxes[:, 6], ~static, cfg.static_speed,
+                                           cfg.motion_heading_tolerance_deg, sideways)
     return tracks.with_rows(boxes=boxes), static
 
 
@@ -124,15 +128,28 @@ def _first_of(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
 
 
 def _heading_from_motion(tracks: TrackSet, yaw: np.ndarray, moving: np.ndarray,
-                         min_speed: float) -> np.ndarray:
+                         min_speed: float, tolerance_deg: float | None = None,
+                         turnable: np.ndarray | None = None) -> np.ndarray:
     """Turn a moving track's headings by 180 deg where most of its moving rows point against
     their flow velocity (a flipped first detection otherwise stays flipped, since the tracker
-    only accepts heading changes < 30 deg)."""
+    only accepts heading changes < 30 deg). With ``tolerance_deg``, a moving track (of those
+    flagged in ``turnable (T,)``, default all) whose box axis differs from its flow direction by
+    more than that in most of its moving rows gets the flow direction as heading in those rows
+    (a first detection turned sideways stays so too)."""
     t, n = tracks.row_track, tracks.num_tracks
     v = tracks.velocity[:, :2].astype(np.float64)
     fast = np.hypot(v[:, 0], v[:, 1]) > min_speed
-    against = (np.cos(yaw - np.arctan2(v[:, 1], v[:, 0])) < 0) & fast
+    course = np.arctan2(v[:, 1], v[:, 0])
     votes = np.bincount(t, weights=fast.astype(float), minlength=n)
+    if tolerance_deg is not None:
+        off = np.abs(yaw_difference(yaw, course))
+        axis_off = np.minimum(off, np.pi - off) > np.radians(tolerance_deg)  # mod 180 deg
+        bad = np.bincount(t, weights=(axis_off & fast).astype(float), minlength=n)
+        turn = moving & (votes > 0) & (bad > 0.5 * votes)  # (T,)
+        if turnable is not None:
+            turn &= turnable
+        yaw = np.where(turn[t] & fast, course, yaw)
+    against = (np.cos(yaw - course) < 0) & fast
     bad = np.bincount(t, weights=against.astype(float), minlength=n)
     flip = moving & (votes > 0) & (bad > 0.5 * votes)  # (T,)
     return np.where(flip[t], wrap_yaw(yaw + np.pi), yaw)
