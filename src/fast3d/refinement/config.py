@@ -70,6 +70,39 @@ class RefinementConfig:
     motion_heading_classes: tuple[str, ...] = ("Vehicle", "Cyclist")
     """Classes ``motion_heading_tolerance_deg`` turns: the rigid, elongated ones (a pedestrian's
     box is nearly square and its flow is its limbs' as much as its course)."""
+    height_from_points: bool = True
+    """Set each track's height, and each box on its ground, from the points (not in the paper;
+    :mod:`fast3d.refinement.height`): the height is the largest top-of-points above the
+    surrounding ground over the track's boxes, the centre ``ground + h / 2``. The three-scale
+    TTA's 1 / 0.8 back-scaled boxes make the corrected sizes too tall. Measured (session 6, a
+    ``fast3d run``'s cycle-1 labels from the session-5 source model, 8 x 20 waymo-like frames, ICP
+    flow): matched vehicle labels' height error median +0.164 -> +0.006 m (MAE 0.183 -> 0.093),
+    centre height MAE 0.077 -> 0.059 m, share at 3-D IoU >= 0.7 64.1 -> 79.5 %; final vehicle
+    labels P / R at IoU 0.7 61.7 / 51.9 -> 76.5 / 64.2 %; cyclists' height MAE 0.37 -> 0.015 m."""
+    height_classes: tuple[str, ...] = ("Vehicle", "Cyclist")
+    """Classes ``height_from_points`` measures. Pedestrians are left out: on the same labels their
+    height error grew (MAE 0.36 -> 0.55 m); they stand on curbs and slabs beside walls, where the
+    ring of ground around a 0.9 m box is not their ground."""
+    height_ground_margin: float = 4.0
+    """Width of the ring around a box footprint whose lowest points are its ground, m (tried on
+    the labels above: 1 / 2 / 4 / 6 / 8 m gave vehicle P / R at IoU 0.7 of 70.6 / 59.3, 73.1 /
+    61.4, 76.5 / 64.2, 72.8 / 61.2, 68.9 / 57.9 %; without the step 61.7 / 51.9)."""
+    height_ground_band: float = 0.2
+    """Ground points lie within this of the ring's 5th-percentile height, m (the sidewalk slabs
+    are 0.15 m)."""
+    height_min_points: int = 5
+    """Fewest ground points in the ring and object points in the footprint a box needs."""
+    height_max_change: float = 0.3
+    """Largest relative change of a track's height (0.3: 1.5 m may become 1.05-1.95 m)."""
+    height_max_gap: float = 0.6
+    """The top of an object's points is the highest one reached from below without a vertical gap
+    wider than this, m (beams 0.35 m apart at 65 m; a branch above a roof is farther)."""
+    height_rank: int = 2
+    """A track's height is the ``height_rank``-th largest of its boxes' measured heights (1: the
+    largest; 2 ignores one box whose top caught something above the object)."""
+    height_max_shift: float = 0.5
+    """Largest move of a box bottom onto its measured ground, m; a box whose ground lies farther
+    away keeps its bottom (a far car's road is often hidden)."""
     trim_empty_tails: bool = True
     """Drop a track's trailing boxes after its last detection that hold no object point (not
     ground, upper 70 % of the box: ``TrackSet.object_points``; not in the paper; see :func:`fast3d.refinement.correction.trim_empty_tails`)."""
@@ -174,6 +207,13 @@ class RefinementConfig:
                   ("size_top_k", self.size_top_k >= 1),
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),
+                  ("height_ground_margin", self.height_ground_margin > 0),
+                  ("height_ground_band", self.height_ground_band > 0),
+                  ("height_min_points", self.height_min_points >= 1),
+                  ("height_max_change", 0 <= self.height_max_change < 1),
+                  ("height_max_shift", self.height_max_shift >= 0),
+                  ("height_rank", self.height_rank >= 1),
+                  ("height_max_gap", self.height_max_gap > 0),
                   ("motion_heading_tolerance_deg", self.motion_heading_tolerance_deg is None
                    or 0 < self.motion_heading_tolerance_deg < 90),
                   ("recovery_min_detections", self.recovery_min_detections >= 2),

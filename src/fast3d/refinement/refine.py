@@ -6,7 +6,8 @@
 ``tracked``     the flow-aware tracker's output (Sec. 3.2)
 ``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points
 ``corrected``   top-3 mean size everywhere; mean position and heading for static vehicles;
-                empty tails after the last detection trimmed (not in the paper)
+                empty tails after the last detection trimmed, vehicle and cyclist heights and
+                centre heights measured from the points (not in the paper)
 ``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
                 not in the paper: re-anchored on their detections, tails cut where their
                 flow stops agreeing with their detections' motion, rows on an object that
@@ -28,6 +29,7 @@ from .backward import backward_complete
 from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
+from .height import height_from_points
 from .recovery import drop_duplicate_rows, recover_tracks, trim_recovered_tails
 
 #: the stages :func:`refine` returns, in order
@@ -64,6 +66,7 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     rec, _ = correct_tracks(rec, times, cfg)
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
+    corrected, rec = height_from_points([corrected, rec], frames, flows, cfg)
     if cfg.recovery_duplicate_iou is not None:
         rec = drop_duplicate_rows(rec, corrected, cfg.recovery_duplicate_iou)
     recovered = TrackSet.concatenate([corrected, rec])

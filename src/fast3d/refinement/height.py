@@ -1,0 +1,158 @@
+"""Box height and centre height from the points (not in the paper; ``RefinementConfig.height_from_points``).
+
+Sec. 3.3 gives every box of a track the mean size of its three detections with the most points.
+On the target domain those sizes carry the source detector's height bias, and the three-scale
+test-time augmentation adds its own: a box found at scale 0.8 is scaled back by 1 / 0.8, so the
+corrected vehicles came out 0.16 m too tall (median, measured on a ``fast3d run``'s cycle-1
+labels; see ``RefinementConfig.height_from_points`` for what this step changed there). The points measure what the boxes guess: for every box of a track of
+``height_classes``,
+
+- the *ground* is the mean height of the lowest points (within ``height_ground_band`` of their
+  5th percentile, lower rank) in a ring of ``height_ground_margin`` m around the box footprint, taking only
+  points the flow flags as ground where the flow knows it; not measured where the ring holds
+  fewer than ``height_min_points`` such points or where a point of the footprint lies more than
+  the band below it;
+- the *top* is the highest non-ground point over the inner 90 % of the footprint (at least
+  ``height_min_points`` of them above ``ground + 0.3`` m) reached from below without a vertical
+  gap wider than ``height_max_gap``.
+
+The track's height is the largest ``top - ground`` over its boxes (a far car's roof may fall
+between two beams; the nearest frame sees it), limited to ``height_max_change`` relative to the
+corrected height, and every box is set on its own ground (``z = ground + h / 2``; the box keeps
+its bottom where its ground is unknown or more than ``height_max_shift`` away). Rows are handled one frame at a time, with one
+points-in-boxes call per frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..records import Flow, Frame
+from ..tracking.motion import points_in_world_boxes
+from ..tracking.trackset import TrackSet
+from .config import RefinementConfig
+
+#: height above the ground below which footprint points are not the object's, m
+_CLEARANCE = 0.3
+
+
+def _ground_and_top(pts: np.ndarray, ground_flag: np.ndarray | None, box: np.ndarray,
+                    cfg: RefinementConfig) -> tuple[float, float]:
+    """``(ground z, top z)`` of one sensor-frame box from the points of its enlarged query box
+    (NaN where not measurable)."""
+    c, s = np.cos(box[6]), np.sin(box[6])
+    dx, dy = pts[:, 0] - box[0], pts[:, 1] - box[1]
+    lx, ly = np.abs(dx * c + dy * s), np.abs(-dx * s + dy * c)
+    hl, hw = box[3] / 2, box[4] / 2
+    ring = (lx > hl + 0.2) | (ly > hw + 0.2)
+    if ground_flag is not None:
+        ring &= ground_flag
+    if ring.sum() < cfg.height_min_points:
+        return np.nan, np.nan
+    z = pts[ring, 2]
+    k = int(0.05 * (z.size - 1))
+    ground = float(z[z <= np.partition(z, k)[k] + cfg.height_ground_band].mean())
+    inner = (lx < 0.45 * box[3]) & (ly < 0.45 * box[4])
+    if ground_flag is not None:
+        inner &= ~ground_flag
+    zin = pts[inner, 2]
+    # the object stands on its ground: none of its points may lie well below it (else the ring
+    # saw something else, e.g. a far car whose road is hidden behind it)
+    if zin.size and zin.min() < ground - cfg.height_ground_band:
+        return np.nan, np.nan
+    above = np.sort(zin[zin > ground + _CLEARANCE])
+    if above.size < cfg.height_min_points:
+        return ground, np.nan
+    # the object's top: the highest point reached from below without a vertical gap wider than
+    # height_max_gap (a branch or sign above the roof is not the roof)
+    gap = np.flatnonzero(np.diff(above) > cfg.height_max_gap)
+    return ground, float(above[gap[0]] if gap.size else above[-1])
+
+
+def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None],
+             cfg: RefinementConfig) -> list[tuple[np.ndarray, ...]]:
+    """Per part, ``(selected, ground, top, bottom)`` per row (sensor-frame heights; NaN where not
+    measured), with one points-in-boxes call per frame for all parts together."""
+    sels = [np.isin(p.classes, cfg.height_classes)[p.row_track] if len(p) else np.zeros(0, bool)
+            for p in parts]
+    boxes = np.concatenate([p.boxes for p in parts])
+    frame_index = np.concatenate([p.frame_index for p in parts])
+    sel = np.concatenate(sels)
+    n_rows = boxes.shape[0]
+    ground, top, bottom = np.full(n_rows, np.nan), np.full(n_rows, np.nan), np.zeros(n_rows)
+    margin = 2.0 * cfg.height_ground_margin
+    rows_all = np.flatnonzero(sel)
+    order = rows_all[np.argsort(frame_index[rows_all], kind="stable")]
+    bounds = np.flatnonzero(np.diff(frame_index[order])) + 1
+    for rows in np.split(order, bounds) if order.size else []:
+        i = int(frame_index[rows[0]])
+        frame = frames[i]
+        q = boxes[rows].copy()
+        q[:, 3:5] += margin
+        q[:, 5] += 3.0  # from 2 m below the bottom (sloped ground) to 1 m above the top
+        q[:, 2] -= 0.5
+        indptr, idx, bs = points_in_world_boxes(frame, q)
+        f = flows[i] if i < len(flows) else None
+        flag = f.is_ground if f is not None and f.is_ground is not None \
+            and len(f.is_ground) == len(frame.points) else None
+        bs[:, 2] += 0.5  # back to the boxes themselves, in the sensor frame
+        bs[:, 3:5] -= margin
+        bs[:, 5] -= 3.0
+        bottom[rows] = bs[:, 2] - bs[:, 5] / 2
+        for k, r in enumerate(rows):
+            pi = idx[indptr[k]:indptr[k + 1]]
+            ground[r], top[r] = _ground_and_top(frame.points[pi, :3],
+                                                None if flag is None else flag[pi], bs[k], cfg)
+    out, start = [], 0
+    for p, sp in zip(parts, sels):
+        end = start + len(p)
+        out.append((sp, ground[start:end], top[start:end], bottom[start:end]))
+        start = end
+    return out
+
+
+def height_from_points(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None],
+                       cfg: RefinementConfig = RefinementConfig()) -> list[TrackSet]:
+    """Track sets (of one sequence) with the tracks of ``cfg.height_classes`` given their height
+    and centre heights measured from the points (see the module docstring); other tracks
+    unchanged."""
+    if not cfg.height_from_points or not any(len(p) for p in parts):
+        return list(parts)
+    out = []
+    for p, (sel, ground, top, bottom) in zip(parts, _measure(parts, frames, flows, cfg)):
+        if not sel.any():
+            out.append(p)
+            continue
+        t = p.row_track
+        h_old = p.boxes[:, 5]
+        h_track = _kth_largest(top - ground, t, p.num_tracks, cfg.height_rank)[t]
+        has = sel & np.isfinite(h_track)
+        h_new = np.where(has, np.clip(h_track, h_old * (1 - cfg.height_max_change),
+                                      h_old * (1 + cfg.height_max_change)), h_old)
+        # the ground is measured in the sensor frame; the box bottom moves by as much in the
+        # world frame (exact for level sensors; the poses' roll and pitch are tenths of a degree)
+        shift = np.where(np.isfinite(ground) & has, ground - bottom, 0.0)
+        shift = np.where(np.abs(shift) <= cfg.height_max_shift, shift, 0.0)
+        boxes = p.boxes.copy()
+        boxes[:, 5] = h_new
+        boxes[:, 2] = p.boxes[:, 2] - h_old / 2 + shift + h_new / 2
+        out.append(p.with_rows(boxes=boxes))
+    return out
+
+
+def _kth_largest(values: np.ndarray, group: np.ndarray, n: int, k: int) -> np.ndarray:
+    """``(n,)`` the ``k``-th largest finite value of each group (its smallest where it has fewer;
+    ``-inf`` where none)."""
+    ok = np.isfinite(values)
+    out = np.full(n, -np.inf)
+    if not ok.any():
+        return out
+    v, g = values[ok], group[ok]
+    order = np.lexsort((-v, g))  # by group, largest first
+    g, v = g[order], v[order]
+    start = np.searchsorted(g, g, side="left")
+    count = np.bincount(g, minlength=n)
+    rank = np.arange(g.size) - start
+    pick = rank == np.minimum(k, count[g]) - 1
+    out[g[pick]] = v[pick]
+    return out

@@ -1,0 +1,66 @@
+"""Box height and centre height from the points (refinement.height; not in the paper)."""
+
+import numpy as np
+import pytest
+
+from fast3d.errors import ConfigError
+from fast3d.geometry import transform_boxes
+from fast3d.pseudo_labeling.synthetic import line_scene
+from fast3d.records import Frame
+from fast3d.refinement import RefinementConfig
+from fast3d.refinement.height import height_from_points
+from fast3d.tracking import TrackSet
+
+
+def _track(frames, cls="Vehicle", dz=0.15, h=2.0):
+    """One track on the scene's object: the true boxes (world), too tall and too high."""
+    b = np.array([transform_boxes(f.boxes.boxes, f.pose)[0] for f in frames])
+    b[:, 5] = h
+    b[:, 2] += dz + (h - 1.6) / 2  # the box bottom 0.15 m above the ground
+    n = len(frames)
+    return TrackSet(np.zeros(n, np.int64), np.arange(n), b, np.full(n, 0.9), np.ones(n, bool),
+                    np.full(n, 100), b, np.full(n, 100), np.zeros((n, 3)), np.zeros(n),
+                    np.array([0]), np.array([cls]), n)
+
+
+def test_height_and_bottom_come_from_the_points():
+    frames, flows = line_scene(10, velocity=(5.0, 0.0), points=400)
+    ts = _track(frames)
+    out, = height_from_points([ts], frames, flows)
+    np.testing.assert_allclose(out.boxes[:, 5], 1.6, atol=0.02)  # the roof's points
+    np.testing.assert_allclose(out.boxes[:, 2] - out.boxes[:, 5] / 2, 0.0, atol=0.02)  # on the ground
+    np.testing.assert_array_equal(out.boxes[:, [0, 1, 3, 4, 6]], ts.boxes[:, [0, 1, 3, 4, 6]])
+    # pedestrians are not measured (height_classes); the step can be switched off
+    ped, = height_from_points([_track(frames, "Pedestrian")], frames, flows)
+    np.testing.assert_array_equal(ped.boxes, _track(frames, "Pedestrian").boxes)
+    off, = height_from_points([ts], frames, flows, RefinementConfig(height_from_points=False))
+    assert off is ts
+
+
+def test_a_branch_above_the_roof_is_not_the_roof_and_height_change_is_limited():
+    frames, flows = line_scene(10, velocity=(5.0, 0.0), points=400)
+    branched = []
+    for f in frames:  # a few points 1.2 m above the roof, over the car's middle
+        c = f.boxes.boxes[0]
+        extra = np.column_stack([np.full(6, c[0]), np.linspace(-0.3, 0.3, 6) + c[1],
+                                 np.full(6, c[2] + 0.8 + 1.2)]).astype(np.float32)
+        branched.append(Frame(np.concatenate([f.points, extra]), f.pose, f.timestamp,
+                              f.sequence_id, f.frame_index, boxes=f.boxes))
+    out, = height_from_points([_track(branched)], branched, [None] * 10)
+    np.testing.assert_allclose(out.boxes[:, 5], 1.6, atol=0.02)
+    # a box whose measured height differs by more than height_max_change only moves that far
+    lim, = height_from_points([_track(frames, h=3.0)], frames, flows)
+    np.testing.assert_allclose(lim.boxes[:, 5], 3.0 * 0.7)
+
+
+def test_without_ground_around_the_box_it_is_left_alone():
+    frames, flows = line_scene(5, velocity=(5.0, 0.0), points=400)
+    bare = []
+    for f in frames:
+        pts = f.points[f.points[:, 2] > -1.7]  # no ground returns (sensor 1.8 m up)
+        bare.append(Frame(pts, f.pose, f.timestamp, f.sequence_id, f.frame_index, boxes=f.boxes))
+    ts = _track(bare)
+    out, = height_from_points([ts], bare, [None] * 5)
+    np.testing.assert_array_equal(out.boxes, ts.boxes)
+    with pytest.raises(ConfigError, match="height_max_change"):
+        RefinementConfig(height_max_change=1.5)
