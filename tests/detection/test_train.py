@@ -121,3 +121,32 @@ def test_360_view_detects_behind_the_sensor(tmp_path, samples):
     assert out.frame == "sensor"
     with pytest.raises(ConfigError):
         with_view(cfg, "sideways")
+
+
+def test_pedestrians_keep_the_window_minimum_ground_per_class(samples):
+    from fast3d.detection.voxelize import ground_height_map, pillarize
+    det = replace(tiny_config("center").detector, size_prior=False)
+    assert det.ground_method == "flat_mean" and det.ground_min_classes == ("Pedestrian",)
+    model = PillarDetector(det).eval()
+    f, _ = samples[0]
+    pil = pillarize([crop_points(frame_points(f, det.grid), det.grid, None)], det.grid)
+    ref = model.ground_reference(pil)
+    assert ref.shape[1] == len(det.classes)
+    s = model.backbone.stride
+    low = ground_height_map(pil, det.grid, s, det.grid.height_window, "min")
+    flat = ground_height_map(pil, det.grid, s, det.ground_window, "flat_mean")
+    for c, name in enumerate(det.classes):
+        torch.testing.assert_close(ref[:, c:c + 1], low if name == "Pedestrian" else flat)
+    # one map for every class when no class is kept on the minimum
+    one = PillarDetector(replace(det, ground_min_classes=())).ground_reference(pil)
+    assert one.shape[1] == 1
+    # decoding adds each candidate's own class map: shift the pedestrian map only
+    out = model([crop_points(frame_points(f, det.grid), det.grid, None)])
+    ped = det.classes.index("Pedestrian")
+    shifted = dict(out, z_ref=out["z_ref"].clone())
+    shifted["z_ref"][:, ped] += 1.0
+    dec0, dec1 = model.head.decode(out), model.head.decode(shifted)
+    assert any((c0 == ped).any() and (c0 != ped).any() for _, _, c0 in dec0)
+    for (b0, _, c0), (b1, _, c1) in zip(dec0, dec1):
+        dz = (b1[:, 2] - b0[:, 2]).numpy()
+        np.testing.assert_allclose(dz, np.where(c0.numpy() == ped, 1.0, 0.0), atol=1e-5)

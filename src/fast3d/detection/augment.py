@@ -27,24 +27,37 @@ from ..records import Boxes
 from .config import AugmentConfig, DetectorConfig
 from .voxelize import ground_at
 
-#: ``ground(cloud (N, C), xy (K, 2)) -> float64 (K,)`` local ground heights (NaN: unknown), or a
-#: window side in m (the lowest point within it, :func:`local_ground`)
-Ground = Union[Callable[[np.ndarray, np.ndarray], np.ndarray], float]
+#: ``ground(cloud (N, C), xy (K, 2), classes (K,)) -> float64 (K,)`` local ground heights (NaN:
+#: unknown), or a window side in m (the lowest point within it, :func:`local_ground`)
+Ground = Union[Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], float]
 
 
-def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """The local ground of ``det``'s center head (``ground_method``, ``ground_window``) as a
-    function of a cloud inside the grid and query points, for ground-aligned GT sampling."""
+def _window_ground(cloud, xy, classes, window):
+    return local_ground(cloud, xy, window)
+
+
+def _detector_ground(cloud, xy, classes, det: DetectorConfig):
+    out = ground_at(cloud, xy, det.grid, det.ground_window, det.ground_method, det.ground_band,
+                    det.ground_flat)
+    low = np.isin(classes, det.ground_min_classes)
+    if low.any():
+        out[low] = local_ground(cloud, xy[low], det.grid.height_window)
+    return out
+
+
+def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """The local ground of ``det``'s center head (``ground_method``, ``ground_window``,
+    ``ground_min_classes``) as a function of a cloud inside the grid, query points and their
+    classes, for ground-aligned GT sampling."""
     if det.ground_method == "min":
-        return partial(local_ground, window=det.ground_window)
-    return partial(ground_at, grid=det.grid, window_m=det.ground_window, method=det.ground_method,
-                   band=det.ground_band, flat=det.ground_flat)
+        return partial(_window_ground, window=det.ground_window)
+    return partial(_detector_ground, det=det)
 
 
 def _ground_fn(ground: Ground | None):
     if ground is None or callable(ground):
         return ground
-    return partial(local_ground, window=float(ground))
+    return partial(_window_ground, window=float(ground))
 
 
 @dataclass(frozen=True)
@@ -84,7 +97,7 @@ class GTDatabase:
             n = np.diff(indptr)
             keep = np.flatnonzero(n >= min_points)
             if ground_fn is not None and len(keep):
-                heights.append(ground_fn(cloud, b.boxes[keep, :2]))
+                heights.append(ground_fn(cloud, b.boxes[keep, :2], b.classes[keep]))
             for k in keep:
                 boxes.append(b.boxes[k])
                 classes.append(b.classes[k])
@@ -174,7 +187,7 @@ def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[st
     new_pts = [db.points[db.indptr[k]:db.indptr[k + 1]] for k in acc]
     ground_fn = _ground_fn(ground)
     if ground_fn is not None and db.ground is not None:
-        dz = ground_fn(cloud, new_boxes[:, :2]) - db.ground[acc]
+        dz = ground_fn(cloud, new_boxes[:, :2], db.classes[acc]) - db.ground[acc]
         dz = np.where(np.isfinite(dz), dz, 0.0)
         new_boxes[:, 2] += dz
         new_pts = [p.copy() for p in new_pts]

@@ -64,8 +64,11 @@ class CenterHead(nn.Module):
         reg = reg.view(b, c, -1).gather(2, t["index"][:, None].expand(-1, c, -1))  # (B, 8, K)
         reg = reg.permute(0, 2, 1)
         target = t["target"]
-        if "z_ref" in out:  # height above the local ground
-            zr = out["z_ref"].view(b, -1).gather(1, t["index"])  # (B, K)
+        if "z_ref" in out:  # height above the local ground (one map, or one per class)
+            zmap = out["z_ref"]
+            zr = zmap.view(b, zmap.shape[1], -1).gather(
+                2, t["index"][:, None].expand(-1, zmap.shape[1], -1))  # (B, 1 | C, K)
+            zr = zr[:, 0] if zmap.shape[1] == 1 else zr.gather(1, t["cls"][:, None])[:, 0]
             target = torch.cat([target[..., :2], target[..., 2:3] - zr[..., None], target[..., 3:]], -1)
         mask = t["mask"].float()[..., None]
         l1 = ((reg - target).abs() * mask).sum() / mask.sum().clamp_min(1.0)
@@ -100,7 +103,8 @@ class CenterHead(nn.Module):
                 return m[:, cell[i]]
             off, z, size, rot = at("offset"), at("z"), at("size"), at("rot")
             if "z_ref" in out:
-                z = z + at("z_ref")
+                zr = at("z_ref")  # (1 | C, N)
+                z = z + (zr if zr.shape[0] == 1 else zr.gather(0, cls[i][None]))
             x = cfg.grid.x_range[0] + (ix[i] + off[0]) * res
             y = cfg.grid.y_range[0] + (iy[i] + off[1]) * res
             lwh = torch.exp(size.clamp(max=4)).T * prior[cls[i]]

@@ -158,6 +158,14 @@ class DetectorConfig:
     removed): ``min`` 5 m 0.098 m (the ``full`` model's vehicle z error was 0.097 m), 12 m 0.063;
     ``flat_mean`` 5 m 0.081, 12 m 0.037. Pedestrians: 0.31-0.37 m with every reference (they
     stand on curbs, slabs and in front of walls); cyclists 0.002-0.009."""
+    ground_min_classes: tuple[str, ...] = ()
+    """classes whose local ground stays the lowest point within ``GridConfig.height_window`` (the
+    point feature's ground) whatever ``ground_method`` says; the head then holds one ground map
+    per class. The presets name ``Pedestrian``: with ``flat_mean`` over 12 m for every class the
+    ``full`` model's pedestrian z error grew from 0.14 to 0.21 m (MAE, kitti-like val) and its
+    AP_3D@0.5 fell from 47.2 to 21.0 while vehicles rose from 55.1 to 64.0 (session 6,
+    benchmarks/results/detection.md); pedestrians stand on slabs and curbs beside walls, where a
+    12 m window's flat ground is not theirs."""
     ground_band: float = 0.2
     """``flat_mean``: a ground pillar's lowest point lies at most this far above the lowest point
     within ``ground_window`` of it, m (the sidewalk slabs are 0.15 m)."""
@@ -241,7 +249,8 @@ def _quick() -> TrainConfig:
                       height_feature=True)
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
                                                z_reference=True, ground_method="flat_mean",
-                                               ground_window=12.0), epochs=8)
+                                               ground_window=12.0,
+                                               ground_min_classes=("Pedestrian",)), epochs=8)
 
 
 def _full() -> TrainConfig:
@@ -252,7 +261,7 @@ def _full() -> TrainConfig:
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True, ground_method="flat_mean",
-                         ground_window=12.0)
+                         ground_window=12.0, ground_min_classes=("Pedestrian",))
     return TrainConfig(detector=det, epochs=12, batch_size=4, lr=3e-3)
 
 

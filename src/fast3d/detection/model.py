@@ -59,10 +59,19 @@ class PillarDetector(nn.Module):
         pillars = pillarize(clouds, self.cfg.grid, dev)
         out = self.head(self.backbone(self.encoder(pillars)))
         if self.cfg.z_reference and self.cfg.head == "center":
-            c = self.cfg
-            out["z_ref"] = ground_height_map(pillars, c.grid, self.backbone.stride, c.ground_window,
-                                             c.ground_method, c.ground_band, c.ground_flat)
+            out["z_ref"] = self.ground_reference(pillars)
         return out
+
+    def ground_reference(self, pillars) -> torch.Tensor:
+        """``(B, 1 | C, H, W)`` the head's local ground: one map, or one per class when
+        ``ground_min_classes`` keeps some classes on the window minimum."""
+        c, stride = self.cfg, self.backbone.stride
+        main = ground_height_map(pillars, c.grid, stride, c.ground_window, c.ground_method,
+                                 c.ground_band, c.ground_flat)
+        if not c.ground_min_classes or c.ground_method == "min":
+            return main
+        low = ground_height_map(pillars, c.grid, stride, c.grid.height_window, "min")
+        return torch.cat([low if name in c.ground_min_classes else main for name in c.classes], 1)
 
     def loss(self, clouds: list[np.ndarray], boxes: list[Boxes]) -> dict[str, torch.Tensor]:
         """Training losses of a batch (``boxes`` in the clouds' frame, cropped to the grid)."""

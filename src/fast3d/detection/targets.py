@@ -97,7 +97,8 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
     Returns ``heatmap (B, C, H, W)``, ``index (B, K)`` flat cell, ``mask (B, K)``,
     ``target (B, K, 8)`` ``[dx, dy, z, log l, log w, log h, yaw code (2)]`` (the log sizes
     relative to the class's mean size with ``cfg.size_prior``: :func:`size_prior`) and
-    ``direction (B, K)`` heading bins, ``K = max_objects (2r+1)^2``.
+    ``direction (B, K)`` heading bins and ``cls (B, K)`` class indices,
+    ``K = max_objects (2r+1)^2``.
     """
     h, w = out_shape
     res = cfg.grid.pillar_size * (cfg.grid.shape[1] / w)
@@ -110,6 +111,7 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
     mask = np.zeros((nb, nk), bool)
     target = np.zeros((nb, nk, 8), np.float32)
     direction = np.zeros((nb, nk), np.int64)
+    cls = np.zeros((nb, nk), np.int64)
     lut = {c: i for i, c in enumerate(cfg.classes)}
     prior = np.log(size_prior(cfg)).astype(np.float32)  # (C, 3), zeros without a prior
     # centre cell first, then its neighbours (a cell keeps the first box written to it)
@@ -143,10 +145,11 @@ def center_targets(boxes_list: list[Boxes], cfg: DetectorConfig, out_shape: tupl
                 size = np.log(bx[j, 3:6]) - prior[lut[boxes.classes[j]]]
                 target[b, k] = [fx[j] - cx, fy[j] - cy, bx[j, 2], *size, *code[j]]
                 direction[b, k] = bins[j]
+                cls[b, k] = lut[boxes.classes[j]]
                 k += 1
     return {"heatmap": torch.from_numpy(hm), "index": torch.from_numpy(index),
             "mask": torch.from_numpy(mask), "target": torch.from_numpy(target),
-            "direction": torch.from_numpy(direction)}
+            "direction": torch.from_numpy(direction), "cls": torch.from_numpy(cls)}
 
 
 def make_anchors(cfg: DetectorConfig, out_shape: tuple[int, int]) -> torch.Tensor:
