@@ -156,8 +156,11 @@ class DetectorConfig:
     model involved (``benchmarks/bench_ground_reference.py``, kitti-like val, 573 vehicles), the
     mean absolute deviation of the vehicles' box bottoms from the reference (its median offset
     removed): ``min`` 5 m 0.098 m (the ``full`` model's vehicle z error was 0.097 m), 12 m 0.063;
-    ``flat_mean`` 5 m 0.081, 12 m 0.037. Pedestrians: 0.31-0.37 m with every reference (they
-    stand on curbs, slabs and in front of walls); cyclists 0.002-0.009."""
+    ``flat_mean`` 5 m 0.102, 12 m 0.045 (waymo-like val: 0.105 -> 0.036). Pedestrians: 0.32-0.37 m
+    with every reference (they stand on curbs, slabs and in front of walls); cyclists
+    0.002-0.009. Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the
+    vehicles' z MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0
+    (two trainings); pedestrians keep the minimum (``ground_min_classes``)."""
     ground_min_classes: tuple[str, ...] = ()
     """classes whose local ground stays the lowest point within ``GridConfig.height_window`` (the
     point feature's ground) whatever ``ground_method`` says; the head then holds one ground map
@@ -165,7 +168,9 @@ class DetectorConfig:
     ``full`` model's pedestrian z error grew from 0.14 to 0.21 m (MAE, kitti-like val) and its
     AP_3D@0.5 fell from 47.2 to 21.0 while vehicles rose from 55.1 to 64.0 (session 6,
     benchmarks/results/detection.md); pedestrians stand on slabs and curbs beside walls, where a
-    12 m window's flat ground is not theirs."""
+    12 m window's flat ground is not theirs. With this field the next training gave pedestrians
+    31.3 (z MAE 0.161 m) and vehicles 59.3 (the vehicles' 4.7 points against 64.0 are training
+    noise: their ground is the same)."""
     ground_band: float = 0.2
     """``flat_mean``: a ground pillar's lowest point lies at most this far above the lowest point
     within ``ground_window`` of it, m (the sidewalk slabs are 0.15 m)."""
