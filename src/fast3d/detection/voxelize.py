@@ -169,8 +169,8 @@ def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m:
     if method == "flat_mean":
         k = _odd_cells(window_m, grid.pillar_size)
         lowest = _window_min(m, k)
-        zmean, zspan = _pillar_mean_span(pillars, grid)
-        ground = torch.isfinite(m) & (m <= lowest + band) & (zspan <= flat)
+        zmean, zmax = _pillar_mean_max(pillars, grid)
+        ground = torch.isfinite(m) & (m <= lowest + band) & (zmax - m <= flat)
         num = _box_sum(torch.where(ground, zmean, torch.zeros_like(zmean)), k)
         den = _box_sum(ground.to(zmean.dtype), k)
         m = torch.where(den > 0.5, num / den.clamp_min(1.0), lowest)
@@ -185,9 +185,9 @@ def ground_height_map(pillars: Pillars, grid: GridConfig, stride: int, window_m:
     return torch.where(torch.isnan(m), fill[:, None, None, None], m)
 
 
-def _pillar_mean_span(pillars: Pillars, grid: GridConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(B, 1, ny, nx)`` mean point height and height span (max - min) of each pillar
-    (``+inf`` span where a cell is empty)."""
+def _pillar_mean_max(pillars: Pillars, grid: GridConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(B, 1, ny, nx)`` mean and highest point height of each pillar (``-inf`` highest where a
+    cell is empty)."""
     ny, nx = grid.shape
     z, inv = pillars.z.detach(), pillars.point_pillar
     n_p = pillars.pillar_flat.shape[0]
@@ -196,14 +196,13 @@ def _pillar_mean_span(pillars: Pillars, grid: GridConfig) -> tuple[torch.Tensor,
     with warnings.catch_warnings():  # index_reduce is "beta" in torch 2.x
         warnings.simplefilter("ignore", UserWarning)
         zmax = z.new_full((n_p,), -float("inf")).index_reduce(0, inv, z, "amax")
-        zmin = z.new_full((n_p,), float("inf")).index_reduce(0, inv, z, "amin")
     size = pillars.batch_size * ny * nx
     mean_c = z.new_zeros(size)
     mean_c[pillars.pillar_flat] = mean
-    span_c = z.new_full((size,), float("inf"))
-    span_c[pillars.pillar_flat] = zmax - zmin
+    max_c = z.new_full((size,), -float("inf"))
+    max_c[pillars.pillar_flat] = zmax
     shape = (pillars.batch_size, 1, ny, nx)
-    return mean_c.view(shape), span_c.view(shape)
+    return mean_c.view(shape), max_c.view(shape)
 
 
 def _box_sum(v: torch.Tensor, k: int) -> torch.Tensor:
