@@ -104,3 +104,30 @@ def test_ground_aligned_sampling_uses_the_detectors_flat_mean_ground():
     g_min = GTDatabase.build([src], 5, ground_function(replace(det, ground_method="min"))).ground
     assert g_flat[0] == pytest.approx(-1.7, abs=0.01)
     assert g_min[0] < -1.7 - 0.08
+
+
+def test_frame_grounds_compute_each_training_frame_once():
+    from dataclasses import replace
+    from fast3d.detection.augment import FrameGrounds, ground_function
+    from fast3d.detection.config import PRESETS
+    import fast3d.detection.augment as aug
+    det = PRESETS["full"].detector
+    rng = np.random.default_rng(5)
+    cloud = np.column_stack([rng.uniform(5, 40, 20000), rng.uniform(-15, 15, 20000),
+                             -1.7 + rng.normal(0, 0.03, 20000)]).astype(np.float32)
+    xy, cls = np.array([[20.0, 3.0], [30.0, -4.0]]), np.array(["Vehicle", "Pedestrian"])
+    grounds = FrameGrounds(det)
+    calls = []
+    real = aug.ground_grid
+    aug.ground_grid = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        f0 = grounds.for_frame(0, cloud)
+        f0b = grounds.for_frame(0, cloud)
+    finally:
+        aug.ground_grid = real
+    assert len(calls) == 1  # one map per frame, however often it is asked for
+    np.testing.assert_allclose(f0(cloud, xy, cls), ground_function(det)(cloud, xy, cls))
+    np.testing.assert_allclose(f0b(cloud[::2], xy[:1], cls[:1]), f0(cloud, xy[:1], cls[:1]))
+    # the window-minimum method is the plain one (the lowest of the noisy returns)
+    plain = FrameGrounds(replace(det, ground_method="min")).for_frame(0, cloud)
+    assert plain(cloud, xy[:1], cls[:1])[0] < f0(cloud, xy[:1], cls[:1])[0] - 0.05

@@ -173,3 +173,18 @@ def test_run_saved_before_the_ground_method_keeps_the_window_minimum(tmp_path):
     from dataclasses import replace
     with pytest.raises(ConfigError, match="ground_method"):
         check_config(replace(det, ground_method="median"))
+
+
+@pytest.mark.parametrize("shape", [(2, 1, 62, 54), (1, 1, 5, 7), (3, 1, 40, 1)])
+@pytest.mark.parametrize("k", [1, 3, 19, 37])
+def test_window_min_and_box_sum_match_pooling(shape, k):
+    import torch.nn.functional as F
+    from fast3d.detection.voxelize import _box_sum, _window_min
+    g = torch.Generator().manual_seed(k)
+    x = torch.randn(shape, generator=g)
+    x[x > 1.5] = float("inf")  # empty cells
+    pool_min = -F.max_pool2d(F.max_pool2d(-x, (k, 1), 1, (k // 2, 0)), (1, k), 1, (0, k // 2))
+    assert torch.equal(_window_min(x, k), pool_min)
+    y = torch.where(torch.isinf(x), torch.zeros_like(x), x)
+    pool_sum = F.avg_pool2d(F.avg_pool2d(y, (k, 1), 1, (k // 2, 0)) * k, (1, k), 1, (0, k // 2)) * k
+    torch.testing.assert_close(_box_sum(y, k), pool_sum, atol=1e-4, rtol=1e-5)

@@ -25,7 +25,7 @@ import numpy as np
 from ..geometry import point_indices_in_boxes, wrap_yaw
 from ..records import Boxes
 from .config import AugmentConfig, DetectorConfig
-from .voxelize import ground_at
+from .voxelize import ground_at, ground_grid, ground_lookup
 
 #: ``ground(cloud (N, C), xy (K, 2), classes (K,)) -> float64 (K,)`` local ground heights (NaN:
 #: unknown), or a window side in m (the lowest point within it, :func:`local_ground`)
@@ -52,6 +52,39 @@ def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray, np
     if det.ground_method == "min":
         return partial(_window_ground, window=det.ground_window)
     return partial(_detector_ground, det=det)
+
+
+def _cached_ground(cloud, xy, classes, gmap, det: DetectorConfig):
+    out = ground_lookup(gmap, xy, det.grid)
+    low = np.isin(classes, det.ground_min_classes)
+    if low.any():
+        out[low] = local_ground(cloud, xy[low], det.grid.height_window)
+    return out
+
+
+class FrameGrounds:
+    """:func:`ground_function` for the training frames, with each frame's ``flat_mean`` map
+    computed once and kept (GT sampling asks for it every epoch; about 25 ms per map on a
+    31k-point cloud). A frame's map is that of the frame as prepared, before GT sampling removes
+    the points inside the boxes it pastes; the ``min`` ground and ``ground_min_classes`` are
+    computed on the cloud as given, as by :func:`ground_function`. Checked on 118 pastes into
+    12 kitti-like frames: the cached ground differs from the one of the cloud after removal by
+    0.005 m on average (median 0)."""
+
+    def __init__(self, det: DetectorConfig):
+        self.det = det
+        self._plain = ground_function(det)
+        self._maps: dict[int, np.ndarray | None] = {}
+
+    def for_frame(self, index: int, cloud: np.ndarray):
+        """The ground function of training frame ``index`` (whose prepared cloud is ``cloud``)."""
+        if self.det.ground_method == "min":
+            return self._plain
+        if index not in self._maps:
+            d = self.det
+            self._maps[index] = ground_grid(cloud, d.grid, d.ground_window, d.ground_method,
+                                            d.ground_band, d.ground_flat)
+        return partial(_cached_ground, gmap=self._maps[index], det=self.det)
 
 
 def _ground_fn(ground: Ground | None):

@@ -22,7 +22,7 @@ import torch
 from ..errors import ConfigError
 from ..geometry import count_points_in_boxes
 from ..records import Boxes, Frame
-from .augment import GTDatabase, augment, ground_function
+from .augment import FrameGrounds, GTDatabase, augment, ground_function
 from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
 from .config import DetectorConfig, TrainConfig, config_to_dict, save_config
 from .model import PillarDetector, check_config
@@ -106,8 +106,9 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
     if not prepared or not any(len(b) for _, b in prepared):
         raise ConfigError(f"{out_dir}: no training sample has a box inside the grid / field of view")
     cfg = replace(cfg, detector=resolve_anchors(cfg.detector, [b for _, b in prepared]))
-    gw = ground_function(cfg.detector) if cfg.augment.ground_aligned else None
-    db = GTDatabase.build(prepared, cfg.augment.min_points, gw) if cfg.augment.gt_sampling else None
+    grounds = FrameGrounds(cfg.detector) if cfg.augment.ground_aligned else None
+    db = GTDatabase.build(prepared, cfg.augment.min_points, ground_function(cfg.detector)
+                          if grounds else None) if cfg.augment.gt_sampling else None
 
     torch.manual_seed(cfg.seed)
     model = PillarDetector(cfg.detector).to(dev)
@@ -138,7 +139,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         for idx in batches:
             clouds, boxes = [], []
             for i in idx:
-                cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng, gw)
+                g = grounds.for_frame(i, prepared[i][0]) if grounds else None
+                cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng, g)
                 clouds.append(crop_points(cloud, grid, None))
                 boxes.append(crop_boxes(b, grid, None))
             losses = model.loss(clouds, boxes)

@@ -142,9 +142,25 @@ def _pillar_min(z: torch.Tensor, point_pillar: torch.Tensor, pillar_flat: torch.
 
 def _window_min(m: torch.Tensor, k: int) -> torch.Tensor:
     """Minimum of ``m (B, 1, H, W)`` over the ``k x k`` window (odd ``k``) around each cell,
-    stride 1; separable (a column then a row pass)."""
-    m = F.max_pool2d(-m, (k, 1), stride=1, padding=(k // 2, 0))
-    return -F.max_pool2d(m, (1, k), stride=1, padding=(0, k // 2))
+    stride 1, ``+inf`` outside; separable (a column then a row pass)."""
+    return _sliding_min(_sliding_min(m, k, 2), k, 3)
+
+
+def _sliding_min(v: torch.Tensor, k: int, dim: int) -> torch.Tensor:
+    """Centred sliding minimum of width ``k`` (odd) along ``dim``, ``+inf`` outside: van Herk /
+    Gil-Werman, two running minima per block of ``k`` (cost independent of ``k``; a max-pool
+    of width 37 cost 29 ms per batch of four 248 x 216 maps)."""
+    if k == 1:
+        return v
+    v = v.movedim(dim, -1)
+    n, r = v.shape[-1], k // 2
+    blocks = -(-(n + 2 * r) // k)
+    p = F.pad(v, (r, blocks * k - n - r), value=float("inf"))
+    p = p.reshape(*v.shape[:-1], blocks, k)
+    pre = p.cummin(-1).values.flatten(-2)  # min from its block's start
+    suf = p.flip(-1).cummin(-1).values.flip(-1).flatten(-2)  # min to its block's end
+    out = torch.minimum(suf[..., :n], pre[..., k - 1:k - 1 + n])
+    return out.movedim(-1, dim)
 
 
 def _odd_cells(window_m: float, cell_m: float) -> int:
@@ -207,9 +223,39 @@ def _pillar_mean_max(pillars: Pillars, grid: GridConfig) -> tuple[torch.Tensor, 
 
 def _box_sum(v: torch.Tensor, k: int) -> torch.Tensor:
     """Sum of ``v (B, 1, H, W)`` over the ``k x k`` window around each cell (odd ``k``, zero
-    outside), separable."""
-    v = F.avg_pool2d(v, (k, 1), stride=1, padding=(k // 2, 0), count_include_pad=True) * k
-    return F.avg_pool2d(v, (1, k), stride=1, padding=(0, k // 2), count_include_pad=True) * k
+    outside), separable, by differences of running sums (in float64)."""
+    r = k // 2
+    out = v.double()
+    for dim in (2, 3):
+        n = out.shape[dim]
+        pad = (0, 0, r + 1, r) if dim == 2 else (r + 1, r)
+        c = F.pad(out, pad).cumsum(dim)
+        out = c.narrow(dim, k, n) - c.narrow(dim, 0, n)
+    return out.to(v.dtype)
+
+
+def ground_grid(cloud: np.ndarray, grid: GridConfig, window_m: float, method: str = "flat_mean",
+                band: float = 0.2, flat: float = 0.15) -> np.ndarray | None:
+    """``float32 (ny, nx)`` the ground of :func:`ground_height_map` at pillar resolution of one
+    cloud (inside the grid); ``None`` for an empty cloud."""
+    if len(cloud) == 0:
+        return None
+    pil = pillarize([np.ascontiguousarray(cloud[:, :input_columns(grid)], dtype=np.float32)], grid)
+    return ground_height_map(pil, grid, 1, window_m, method, band, flat)[0, 0].numpy()
+
+
+def ground_lookup(gmap: np.ndarray | None, xy: np.ndarray, grid: GridConfig) -> np.ndarray:
+    """``float64 (K,)`` a :func:`ground_grid` map under each of ``xy (K, 2)``; NaN off the grid or
+    without a map."""
+    out = np.full(len(xy), np.nan)
+    if gmap is None or len(xy) == 0:
+        return out
+    ny, nx = grid.shape
+    ix = np.floor((xy[:, 0] - grid.x_range[0]) / grid.pillar_size).astype(np.int64)
+    iy = np.floor((xy[:, 1] - grid.y_range[0]) / grid.pillar_size).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    out[ok] = gmap[iy[ok], ix[ok]]
+    return out
 
 
 def ground_at(cloud: np.ndarray, xy: np.ndarray, grid: GridConfig, window_m: float,
@@ -217,15 +263,6 @@ def ground_at(cloud: np.ndarray, xy: np.ndarray, grid: GridConfig, window_m: flo
     """``float64 (K,)`` the ground of :func:`ground_height_map` (at pillar resolution) of one
     cloud (inside the grid) under each of ``xy (K, 2)``; NaN where ``xy`` is off the grid (the
     cloud's median ground where no point is in reach)."""
-    out = np.full(len(xy), np.nan)
-    if len(cloud) == 0 or len(xy) == 0:
-        return out
-    gm = ground_height_map(pillarize([np.ascontiguousarray(cloud[:, :input_columns(grid)],
-                                                           dtype=np.float32)], grid),
-                           grid, 1, window_m, method, band, flat)[0, 0].numpy()
-    ny, nx = grid.shape
-    ix = np.floor((xy[:, 0] - grid.x_range[0]) / grid.pillar_size).astype(np.int64)
-    iy = np.floor((xy[:, 1] - grid.y_range[0]) / grid.pillar_size).astype(np.int64)
-    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-    out[ok] = gm[iy[ok], ix[ok]]
-    return out
+    if len(xy) == 0:
+        return np.full(0, np.nan)
+    return ground_lookup(ground_grid(cloud, grid, window_m, method, band, flat), xy, grid)
