@@ -132,7 +132,7 @@ def _noisy_street_with_car(seed=0, ground=-1.7, sigma=0.03):
 
 
 def test_flat_mean_ground_is_unbiased_where_the_window_minimum_is_not():
-    from fast3d.detection.voxelize import ground_at, ground_height_map
+    from fast3d.detection.voxelize import ground_grid, ground_height_map, ground_lookup
     grid = GridConfig(pillar_size=0.32, x_range=(0.0, 40.96), y_range=(-10.24, 10.24))
     pts = _noisy_street_with_car()
     pil = pillarize([pts], grid)
@@ -141,7 +141,7 @@ def test_flat_mean_ground_is_unbiased_where_the_window_minimum_is_not():
     iy, ix = int((0.0 + 10.24) / 0.64), int(20.0 / 0.64)  # output cell under the car
     assert float(lo[0, 0, iy, ix]) < -1.7 - 0.08  # the lowest of thousands of noisy returns
     assert float(fm[0, 0, iy, ix]) == pytest.approx(-1.7, abs=0.01)  # roof and sides not counted
-    g = ground_at(pts, np.array([[20.0, 0.0], [100.0, 0.0]]), grid, 12.0)
+    g = ground_lookup(ground_grid(pts, grid, 12.0), np.array([[20.0, 0.0], [100.0, 0.0]]), grid)
     assert g[0] == pytest.approx(-1.7, abs=0.01) and np.isnan(g[1])
     with pytest.raises(ValueError, match="ground method"):
         ground_height_map(pil, grid, 2, 12.0, "median")

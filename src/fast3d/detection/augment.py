@@ -25,7 +25,7 @@ import numpy as np
 from ..geometry import point_indices_in_boxes, wrap_yaw
 from ..records import Boxes
 from .config import AugmentConfig, DetectorConfig
-from .voxelize import ground_at, ground_grid, ground_lookup
+from .voxelize import ground_grid, ground_lookup
 
 #: ``ground(cloud (N, C), xy (K, 2), classes (K,)) -> float64 (K,)`` local ground heights (NaN:
 #: unknown), or a window side in m (the lowest point within it, :func:`local_ground`)
@@ -36,13 +36,23 @@ def _window_ground(cloud, xy, classes, window):
     return local_ground(cloud, xy, window)
 
 
-def _detector_ground(cloud, xy, classes, det: DetectorConfig):
-    out = ground_at(cloud, xy, det.grid, det.ground_window, det.ground_method, det.ground_band,
-                    det.ground_flat)
+def _frame_map(cloud, det: DetectorConfig):
+    """The detector's ground map of one cloud (:func:`~fast3d.detection.voxelize.ground_grid`)."""
+    return ground_grid(cloud, det.grid, det.ground_window, det.ground_method, det.ground_band,
+                       det.ground_flat)
+
+
+def _mapped_ground(cloud, xy, classes, gmap, det: DetectorConfig):
+    """``gmap`` under ``xy``; classes of ``det.ground_min_classes`` on the window minimum."""
+    out = ground_lookup(gmap, xy, det.grid)
     low = np.isin(classes, det.ground_min_classes)
     if low.any():
         out[low] = local_ground(cloud, xy[low], det.grid.height_window)
     return out
+
+
+def _detector_ground(cloud, xy, classes, det: DetectorConfig):
+    return _mapped_ground(cloud, xy, classes, _frame_map(cloud, det), det)
 
 
 def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
@@ -52,14 +62,6 @@ def ground_function(det: DetectorConfig) -> Callable[[np.ndarray, np.ndarray, np
     if det.ground_method == "min":
         return partial(_window_ground, window=det.ground_window)
     return partial(_detector_ground, det=det)
-
-
-def _cached_ground(cloud, xy, classes, gmap, det: DetectorConfig):
-    out = ground_lookup(gmap, xy, det.grid)
-    low = np.isin(classes, det.ground_min_classes)
-    if low.any():
-        out[low] = local_ground(cloud, xy[low], det.grid.height_window)
-    return out
 
 
 class FrameGrounds:
@@ -81,10 +83,8 @@ class FrameGrounds:
         if self.det.ground_method == "min":
             return self._plain
         if index not in self._maps:
-            d = self.det
-            self._maps[index] = ground_grid(cloud, d.grid, d.ground_window, d.ground_method,
-                                            d.ground_band, d.ground_flat)
-        return partial(_cached_ground, gmap=self._maps[index], det=self.det)
+            self._maps[index] = _frame_map(cloud, self.det)
+        return partial(_mapped_ground, gmap=self._maps[index], det=self.det)
 
 
 def _ground_fn(ground: Ground | None):

@@ -256,13 +256,3 @@ def ground_lookup(gmap: np.ndarray | None, xy: np.ndarray, grid: GridConfig) -> 
     ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
     out[ok] = gmap[iy[ok], ix[ok]]
     return out
-
-
-def ground_at(cloud: np.ndarray, xy: np.ndarray, grid: GridConfig, window_m: float,
-              method: str = "flat_mean", band: float = 0.2, flat: float = 0.15) -> np.ndarray:
-    """``float64 (K,)`` the ground of :func:`ground_height_map` (at pillar resolution) of one
-    cloud (inside the grid) under each of ``xy (K, 2)``; NaN where ``xy`` is off the grid (the
-    cloud's median ground where no point is in reach)."""
-    if len(xy) == 0:
-        return np.full(0, np.nan)
-    return ground_lookup(ground_grid(cloud, grid, window_m, method, band, flat), xy, grid)
