@@ -101,11 +101,8 @@ BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor
 BEFORE_STAGES = ("recovered (before)", "completed (before)")
 
 
-def refinement_config(changes: list[str]) -> PseudoLabelConfig:
-    """``PseudoLabelConfig()`` with ``FIELD=VALUE`` changes of its refinement (values parsed as
-    Python literals, else kept as strings)."""
+def _fields(changes: list[str]) -> dict:
     import ast
-    from dataclasses import replace
     kw = {}
     for item in changes:
         key, _, val = item.partition("=")
@@ -113,8 +110,16 @@ def refinement_config(changes: list[str]) -> PseudoLabelConfig:
             kw[key] = ast.literal_eval(val)
         except (ValueError, SyntaxError):
             kw[key] = val
+    return kw
+
+
+def refinement_config(changes: list[str], tracker: list[str] = ()) -> PseudoLabelConfig:
+    """``PseudoLabelConfig()`` with ``FIELD=VALUE`` changes of its refinement and of its tracker
+    (values parsed as Python literals, else kept as strings)."""
+    from dataclasses import replace
     cfg = PseudoLabelConfig()
-    return replace(cfg, refinement=replace(cfg.refinement, **kw))
+    return replace(cfg, refinement=replace(cfg.refinement, **_fields(changes)),
+                   tracker=replace(cfg.tracker, **_fields(list(tracker))))
 
 
 def _before(frames, flows, dets, cfg):
@@ -253,8 +258,10 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None, help="cache simulated data and ICP flow")
     ap.add_argument("--refine", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="RefinementConfig fields to change, e.g. size_rank=common_box")
+    ap.add_argument("--tracker", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="TrackerConfig fields to change, e.g. walking_cyclists=False")
     args = ap.parse_args()
-    cfg = refinement_config(args.refine)
+    cfg = refinement_config(args.refine, args.tracker)
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")

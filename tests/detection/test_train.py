@@ -150,3 +150,42 @@ def test_pedestrians_keep_the_window_minimum_ground_per_class(samples):
     for (b0, _, c0), (b1, _, c1) in zip(dec0, dec1):
         dz = (b1[:, 2] - b0[:, 2]).numpy()
         np.testing.assert_allclose(dz, np.where(c0.numpy() == ped, 1.0, 0.0), atol=1e-5)
+
+
+def test_anchor_head_stands_its_anchors_on_the_ground_map(samples):
+    """``anchor_ground``: the z residual is taken against anchors on each cell's class ground
+    (z_ref + half the anchor height); a zero residual decodes to that height, and a run saved
+    without the field decodes at the fixed anchor_z as before."""
+    from fast3d.detection.targets import anchor_targets
+    from fast3d.detection.train import resolve_anchors
+    det = resolve_anchors(tiny_config("anchor").detector, [b for _, b in samples])
+    assert det.anchor_ground and det.z_reference
+    model = PillarDetector(det).eval()
+    f, boxes = samples[0]
+    cloud = crop_points(frame_points(f, det.grid), det.grid, None)
+    out = model([cloud])
+    assert "z_ref" in out and out["z_ref"].shape[1] == len(det.classes)
+    # zero residuals: every decoded box centre lies half its height above its cell's ground
+    zero = dict(out, box=torch.zeros_like(out["box"]), cls=torch.full_like(out["cls"], 5.0))
+    (dec, _, cls), = model.head.decode(zero)
+    half = torch.tensor([s[2] / 2 for s in det.anchor_sizes])[cls]
+    ground = model.head.ground_z(out["z_ref"])[0].reshape(-1)
+    top = torch.sigmoid(zero["cls"]).reshape(-1).topk(len(dec)).indices
+    torch.testing.assert_close(dec[:, 2], ground[top])
+    assert (ground[top] - half - out["z_ref"][0].reshape(len(det.classes), -1).repeat_interleave(
+        2, 0).reshape(-1)[top]).abs().max() < 1e-5
+    # the loss' targets decode back to the boxes they were assigned to (z on the ground map)
+    labels, target, _ = model.head.targets(out, [boxes])
+    pos = labels > 0
+    assert pos.any()
+    fed = dict(out, box=target.permute(0, 1, 2, 5, 3, 4).contiguous(),
+               cls=torch.where(pos, 10.0, -10.0))
+    (dec, _, cls), = model.head.decode(fed)
+    assert len(dec) == int(pos.sum())
+    gt = torch.tensor(boxes.boxes, dtype=torch.float32)
+    near = torch.cdist(dec[:, :2], gt[:, :2]).argmin(1)
+    torch.testing.assert_close(dec[:, 2], gt[near, 2], atol=1e-4, rtol=0)
+    torch.testing.assert_close(dec[:, 3:6], gt[near, 3:6], atol=1e-4, rtol=0)
+    # an old run (no anchor_ground): no ground map, fixed anchor heights
+    old = PillarDetector(replace(det, anchor_ground=False)).eval()
+    assert "z_ref" not in old([cloud])

@@ -195,3 +195,4 @@ def test_recovered_rows_on_a_kept_tracks_object_are_dropped(make_tracks):
     out = drop_duplicate_rows(rec, kept, 0.1)
     assert out.frame_index.tolist() == [6, 7, 8, 9]
     assert len(drop_duplicate_rows(rec, kept, 0.99)) == len(rec)  # nearly identical boxes only
+

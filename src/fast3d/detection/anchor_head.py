@@ -3,7 +3,8 @@
 Per output cell, per class, two anchors (yaw 0 and pi/2) at the source domain's mean object size
 and height: the design whose size bias the paper's three-scale test-time augmentation is meant to
 overcome without retraining (Sec. 3.1). Each anchor has one logit (its class), 7 SECOND residuals
-and a 2-bin direction classifier.
+and a 2-bin direction classifier. With ``anchor_ground`` the anchors stand on the head's local
+ground map (``z_ref``, the center head's height reference) rather than at one fixed height.
 """
 
 from __future__ import annotations
@@ -47,6 +48,15 @@ class AnchorHead(nn.Module):
             self._anchors[key] = make_anchors(self.cfg, shape).to(device)
         return self._anchors[key]
 
+    def ground_z(self, z_ref: torch.Tensor) -> torch.Tensor:
+        """``(B, K, 2, H, W)`` anchor centre heights on the ground map ``z_ref (B, 1 | K, H, W)``:
+        the ground plus half of each class's anchor height."""
+        half = torch.tensor([s[2] / 2 for s in self.cfg.anchor_sizes], dtype=z_ref.dtype,
+                            device=z_ref.device)
+        b, _, h, w = z_ref.shape
+        z = z_ref.expand(b, len(self.cfg.classes), h, w) + half[None, :, None, None]
+        return z[:, :, None].expand(-1, -1, 2, -1, -1)
+
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         b, _, h, w = x.shape
         k = len(self.cfg.classes)
@@ -54,13 +64,23 @@ class AnchorHead(nn.Module):
                 "box": self.box(x).view(b, k, 2, 7, h, w),
                 "dir": self.dir(x).view(b, k, 2, 2, h, w)}
 
-    def loss(self, out: dict[str, torch.Tensor], boxes: list[Boxes]) -> dict[str, torch.Tensor]:
-        """Focal classification + 2 x smooth-L1 residuals + 0.2 x direction CE (PointPillars)."""
-        shape = tuple(out["cls"].shape[-2:])
-        anchors = self.anchors(shape, "cpu")
+    def targets(self, out: dict[str, torch.Tensor], boxes: list[Boxes]) -> tuple[torch.Tensor, ...]:
+        """``labels``, ``target`` residuals and ``direction`` bins of :func:`anchor_targets` on
+        the outputs' device; with a ground map the z residual is taken against anchors on it."""
+        anchors = self.anchors(tuple(out["cls"].shape[-2:]), "cpu")
         t = anchor_targets(boxes, self.cfg, anchors)
         dev = out["cls"].device
         labels, target, direction = (t[k].to(dev) for k in ("labels", "target", "direction"))
+        if "z_ref" in out:  # assigned in BEV, so only the z residual changes
+            h_a = anchors[..., 5].to(dev)  # (K, 2, H, W)
+            shift = (anchors[..., 2].to(dev) - self.ground_z(out["z_ref"])) / h_a
+            target = torch.cat([target[..., :2], target[..., 2:3] + shift[..., None],
+                                target[..., 3:]], -1)
+        return labels, target, direction
+
+    def loss(self, out: dict[str, torch.Tensor], boxes: list[Boxes]) -> dict[str, torch.Tensor]:
+        """Focal classification + 2 x smooth-L1 residuals + 0.2 x direction CE (PointPillars)."""
+        labels, target, direction = self.targets(out, boxes)
         pos = labels > 0  # (B, K, 2, H, W)
         num_pos = pos.sum().clamp_min(1).float()
         cls = sigmoid_focal_loss(out["cls"], labels) / num_pos
@@ -78,6 +98,7 @@ class AnchorHead(nn.Module):
         cfg = self.cfg
         b, k, _, h, w = out["cls"].shape
         anchors = self.anchors((h, w), out["cls"].device).reshape(-1, 7)
+        ground = self.ground_z(out["z_ref"]).reshape(b, -1) if "z_ref" in out else None
         cls_id = torch.arange(k, device=anchors.device).repeat_interleave(2 * h * w)
         scores = torch.sigmoid(out["cls"]).reshape(b, -1)
         box = out["box"].permute(0, 1, 2, 4, 5, 3).reshape(b, -1, 7)
@@ -88,7 +109,10 @@ class AnchorHead(nn.Module):
             s, idx = scores[i].topk(n)
             keep = s >= cfg.score_threshold
             s, idx = s[keep], idx[keep]
-            dec = decode_boxes(box[i, idx], anchors[idx])
+            anc = anchors[idx]
+            if ground is not None:
+                anc = torch.cat([anc[:, :2], ground[i, idx, None], anc[:, 3:]], 1)
+            dec = decode_boxes(box[i, idx], anc)
             rot = torch.remainder(dec[:, 6] - math.pi / 4, math.pi)
             dec[:, 6] = rot + math.pi / 4 + math.pi * dirs[i, idx].float()
             results.append((dec, s, cls_id[idx]))

@@ -106,6 +106,13 @@ class DetectorConfig:
     model decodes its sizes against the same prior as the weights it starts from."""
     anchor_z: tuple[float, ...] | None = None
     """per-class anchor centre height, m; ``None``: the source labels' mean."""
+    anchor_ground: bool = False
+    """anchor head with :attr:`z_reference`: every anchor stands on the local ground of its cell
+    (centre at the head's ground map, per class as for the center head, plus half the anchor
+    height) instead of at the fixed :attr:`anchor_z`, so the z residual is the object's height
+    above its own ground (not in PointPillars, whose anchors sit at one height for the whole
+    scene; sloped streets put simulated objects up to 1 m off it). Runs saved before this field
+    read as ``False`` (the dataclass default) and decode as before; the presets turn it on."""
     pos_iou: tuple[float, ...] = (0.5, 0.35, 0.35)
     """per-class BEV IoU for a positive anchor. Lower than PointPillars' KITTI values (0.6, 0.5,
     0.5), which are meant for 0.16-0.32 m anchor spacing: on this head's 0.8 m output cells an
@@ -255,7 +262,8 @@ def _quick() -> TrainConfig:
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
                                                z_reference=True, ground_method="flat_mean",
                                                ground_window=12.0,
-                                               ground_min_classes=("Pedestrian",)), epochs=8)
+                                               ground_min_classes=("Pedestrian",),
+                                               anchor_ground=True), epochs=8)
 
 
 def _full() -> TrainConfig:
@@ -266,7 +274,8 @@ def _full() -> TrainConfig:
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True, ground_method="flat_mean",
-                         ground_window=12.0, ground_min_classes=("Pedestrian",))
+                         ground_window=12.0, ground_min_classes=("Pedestrian",),
+                         anchor_ground=True)
     return TrainConfig(detector=det, epochs=12, batch_size=4, lr=3e-3)
 
 

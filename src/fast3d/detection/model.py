@@ -58,7 +58,7 @@ class PillarDetector(nn.Module):
         dev = next(self.parameters()).device
         pillars = pillarize(clouds, self.cfg.grid, dev)
         out = self.head(self.backbone(self.encoder(pillars)))
-        if self.cfg.z_reference and self.cfg.head == "center":
+        if self.cfg.z_reference and (self.cfg.head == "center" or self.cfg.anchor_ground):
             out["z_ref"] = self.ground_reference(pillars)
         return out
 

@@ -26,7 +26,7 @@ from ..errors import ConfigError, Fast3DError
 from ..geometry import transform_boxes
 from ..records import Boxes, Flow, Frame
 from ..refinement import STAGES, RefinementConfig, refine
-from ..tracking import TrackerConfig, TrackSet, track_sequence
+from ..tracking import TrackerConfig, TrackSet, track_with_class_check
 from ..tracking.motion import in_fov
 
 #: every stage :func:`generate_pseudo_labels` returns, in pipeline order
@@ -87,7 +87,7 @@ def generate_tracks(frames: list[Frame], detections_sensor: list[Boxes], flows: 
         raise Fast3DError(f"{len(detections_sensor)} detection sets for {len(frames)} frames")
     tr_cfg, ref_cfg = cfg.resolved()
     thr = threshold_detections(frames, detections_sensor, cfg)
-    tracks = track_sequence(frames, to_world(frames, thr), flows, tr_cfg)
+    tracks, _ = track_with_class_check(frames, to_world(frames, thr), flows, tr_cfg)
     return thr, refine(tracks, frames, flows, ref_cfg)
 
 

@@ -70,6 +70,29 @@ class TrackerConfig:
     default_dt: float = 0.1
     """Seconds between frames when neither timestamps nor flow give it (10 Hz LiDAR, Sec. 3.3)."""
 
+    walking_cyclists: bool = True
+    """Relabel as pedestrians the cyclist tracks that move at walking pace (the larger of their
+    median flow speed and their detections' mean speed lies between :attr:`moving_speed` and
+    :attr:`walking_speed`) and track again
+    (:mod:`fast3d.tracking.classes`; not in the paper). A source detector calls dense,
+    near pedestrians of the target domain cyclists: with the session-6 KITTI-like model on the
+    waymo-like benchmark sequences 229 of 386 thresholded cyclist detections lay on pedestrians,
+    walking at 1.0-1.6 m/s, where the simulated cyclists ride at 3-7 m/s (tuning seed 11,
+    checked on seed 12). ``False``: one tracking pass, the detector's classes."""
+    walking_speed: float = 2.5
+    """m/s, the fastest median speed of a track :attr:`walking_cyclists` takes for a walking
+    pedestrian (walking is about 1.4 m/s; cycling 3-7 m/s)."""
+    walking_min_rows: int = 5
+    """Only tracks with at least this many boxes are judged (the length filter's 0.5 s at
+    10 Hz, Sec. 3.3): a median speed over fewer frames is noise."""
+    walking_overlap_iou: float = 0.1
+    """A relabelled detection overlapping (BEV IoU above this) a pedestrian detection of the same
+    frame is dropped: the detector's per-class NMS keeps a pedestrian and a cyclist box of one
+    object side by side, and two pedestrian boxes would start two tracks."""
+    pedestrian_size: tuple[float, float, float] = (0.8, 0.6, 1.73)
+    """``(l, w, h)`` m a relabelled detection takes when the sequence has no pedestrian
+    detection to take the median size from (the KITTI pedestrian mean)."""
+
     def __post_init__(self) -> None:
         if self.association_iou not in ("bev", "3d"):
             raise ConfigError(f"TrackerConfig.association_iou must be 'bev' or '3d', "
@@ -82,6 +105,12 @@ class TrackerConfig:
                 raise ConfigError(f"TrackerConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.fov_deg is not None and not 0 < self.fov_deg <= 180:
             raise ConfigError(f"TrackerConfig.fov_deg must be in (0, 180] or None, got {self.fov_deg}")
+        if not self.walking_speed > self.moving_speed:
+            raise ConfigError(f"TrackerConfig.walking_speed must exceed moving_speed "
+                              f"({self.moving_speed}), got {self.walking_speed}")
+        if not self.walking_min_rows >= 1 or not all(v > 0 for v in self.pedestrian_size):
+            raise ConfigError("TrackerConfig.walking_min_rows must be >= 1 and pedestrian_size "
+                              f"positive, got {self.walking_min_rows}, {self.pedestrian_size}")
         if not 0 < self.termination_upper_fraction <= 1:
             raise ConfigError("TrackerConfig.termination_upper_fraction must be in (0, 1], "
                               f"got {self.termination_upper_fraction}")
