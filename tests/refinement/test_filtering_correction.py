@@ -40,6 +40,22 @@ def test_size_from_top3_detections_by_points(make_tracks):
     np.testing.assert_allclose(out.boxes[:, 0], ts.boxes[:, 0])  # moving: positions kept
 
 
+@pytest.mark.parametrize("cls", ["Pedestrian", "Vehicle"])
+def test_pedestrian_height_is_the_mean_of_all_its_detections(make_tracks, cls):
+    """``height_all_classes``: a pedestrian's height comes from every detection, its length and
+    width still from the three with the most points; other classes keep the top three."""
+    rows = [{"track": 0, "frame": f, "pts": pts, "cls": cls, "vel": [1.4, 0, 0],
+             "box": [0.14 * f, 0, 0, l, 0.7, h, 0]}
+            for f, (pts, l, h) in enumerate([(10, 0.6, 1.6), (50, 1.0, 2.1), (40, 0.9, 2.0),
+                                             (30, 0.8, 1.9), (5, 0.5, 1.4)])]
+    out, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1)
+    np.testing.assert_allclose(out.boxes[:, 3], 0.9)  # l: top three by points either way
+    np.testing.assert_allclose(out.boxes[:, 5], 1.8 if cls == "Pedestrian" else 2.0)
+    paper, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1,
+                              RefinementConfig(height_all_classes=()))
+    np.testing.assert_allclose(paper.boxes[:, 5], 2.0)
+
+
 def test_static_vehicle_gets_mean_position_and_heading(make_tracks):
     yaws = [0.1, 0.1 + np.pi, 0.1, 0.1]  # one flipped detection
     rows = [{"track": 0, "frame": f, "pts": 40 + f, "box": [10 + 0.1 * (-1) ** f, 5, 0.8, 4, 2,

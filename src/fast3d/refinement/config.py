@@ -40,6 +40,19 @@ class RefinementConfig:
     preference for large boxes; it shrank the boxes (the large 0.8-scale boxes are the ones that
     undo the source size bias in length and width) and lowered vehicle pseudo-label strict
     P / R from 42.6 / 34.5 to 30.5 / 24.7 % (quick run, 4 x 20 frames)."""
+    height_all_classes: tuple[str, ...] = ("Pedestrian",)
+    """Classes whose box height is the mean over all of a track's detections, its length and
+    width staying those of its :attr:`size_top_k` with the most points (not in the paper;
+    ``()``: the paper's rule for all three). A pedestrian's detections with the most points
+    are mostly the ones found on the 0.8-scaled cloud and enlarged by 1 / 0.8 (three-scale
+    TTA), which is right for the source model's too-narrow boxes but makes them too tall: the
+    final pedestrian labels' median height error was +0.16 m (session-6 source model,
+    tuning seed 12, 4 x 100 waymo-like frames, GT flow), +0.07 m with the mean of all (which
+    also made them narrower: -0.12 -> -0.17 m, so only the height changes). Final pedestrian
+    labels P / R at IoU 0.5, tuning seeds 11 / 12: 49.8 / 27.8 -> 54.7 / 30.6 and 65.2 / 38.6
+    -> 67.1 / 39.7 %; all three sizes from all detections: 57.7 / 32.3 and 63.7 / 37.7 %.
+    Vehicles and cyclists have their heights measured from the points
+    (:attr:`height_from_points`)."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""

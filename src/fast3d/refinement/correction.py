@@ -85,6 +85,10 @@ def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = 
     n, t = tracks.num_tracks, tracks.row_track
     top = top_k_detection_rows(tracks, cfg.size_top_k)
     size = _group_mean(tracks.det_boxes[:, 3:6], t, top.astype(float), n)  # (T, 3)
+    if cfg.height_all_classes:  # these classes' height: the mean over all their detections
+        every = np.isin(tracks.classes, cfg.height_all_classes)[t] & tracks.is_detection
+        h_all = _group_mean(tracks.det_boxes[:, 5:6], t, every.astype(float), n)[:, 0]
+        size[:, 2] = np.where(np.isnan(h_all), size[:, 2], h_all)
     boxes = tracks.boxes.copy()
     has = ~np.isnan(size[:, 0])
     boxes[has[t], 3:6] = size[t[has[t]]]

@@ -3,14 +3,13 @@
 A detector trained in one domain confuses classes in another: the KITTI-like source model calls
 the dense, near pedestrians of the Waymo-like target cyclists. The tracker is class-aware, so
 such a pedestrian leaves a cyclist track that false labels follow, and its pedestrian labels
-go missing. The flow-aware tracker measures each track's speed, which the detector cannot:
-a "cyclist" whose track moves at walking pace (:attr:`TrackerConfig.walking_speed`; its
-median flow speed, or its detections' mean speed where that is higher) is taken for a
-pedestrian. Its detections are relabelled, given the median
-pedestrian size of the sequence's detections (the size of this domain's pedestrians as the
-detector sees them; their bottom stays where it was), dropped where the detector reported the
-same object as a pedestrian too, and the sequence is tracked again, so they join any pedestrian
-track on the same object.
+go missing. The flow-aware tracker measures each track's speed, which the detector cannot.
+A "cyclist" whose track moves at walking pace (:attr:`TrackerConfig.walking_speed`) is taken for
+a pedestrian; the speed is its median flow speed, or its detections' mean speed where that is
+higher. Its detections are relabelled and given the median pedestrian size of the sequence's
+detections (the size of this domain's pedestrians as the detector sees them; their bottom stays
+where it was). They are dropped where the detector reported the same object as a pedestrian
+too. The sequence is then tracked again, so they join any pedestrian track on the same object.
 
 :func:`walking_cyclists` is the test, :func:`relabel_detections` the pure rewrite of the
 detections, :func:`track_with_class_check` both passes.

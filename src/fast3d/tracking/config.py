@@ -73,12 +73,17 @@ class TrackerConfig:
     walking_cyclists: bool = True
     """Relabel as pedestrians the cyclist tracks that move at walking pace (the larger of their
     median flow speed and their detections' mean speed lies between :attr:`moving_speed` and
-    :attr:`walking_speed`) and track again
-    (:mod:`fast3d.tracking.classes`; not in the paper). A source detector calls dense,
-    near pedestrians of the target domain cyclists: with the session-6 KITTI-like model on the
-    waymo-like benchmark sequences 229 of 386 thresholded cyclist detections lay on pedestrians,
-    walking at 1.0-1.6 m/s, where the simulated cyclists ride at 3-7 m/s (tuning seed 11,
-    checked on seed 12). ``False``: one tracking pass, the detector's classes."""
+    :attr:`walking_speed`) and track again (:mod:`fast3d.tracking.classes`; not in the paper).
+    A source detector calls dense, near pedestrians of the target domain cyclists: with the
+    session-6 KITTI-like model on the benchmark's waymo-like sequences (seed 7, 4 x 100 frames)
+    229 of 386 thresholded cyclist detections lay on pedestrians, whose tracks walked at 1.0-1.6
+    m/s; the simulated cyclists ride at 3-7 m/s. Final labels (benchmarks/results/
+    pseudo_labels.md, session 7), GT flow: cyclist P / R at IoU 0.5 31.8 / 78.7 -> 94.4 / 78.7 %
+    and recovery's cyclist precision cost -10.5 -> 0.0 points, pedestrian recall gain +12.3 ->
+    +15.7 points; ICP flow: cyclist precision 9.1 -> 100 % at 34 % recall, pedestrian +1.5 ->
+    +6.3. Tuning seeds 11 / 12: pedestrian recall gain +11.2 -> +14.0 / +18.0 -> +23.7 points,
+    seed 12's cyclist precision 8.3 -> 100 % at equal recall. ``False``: one tracking pass, the
+    detector's classes."""
     walking_speed: float = 2.5
     """m/s, the fastest median speed of a track :attr:`walking_cyclists` takes for a walking
     pedestrian (walking is about 1.4 m/s; cycling 3-7 m/s)."""
