@@ -9,7 +9,8 @@ stage           content (per frame, sensor frame)
 ==============  ===========================================================================
 ``raw``         the detections as given
 ``thresholded`` confidence >= :attr:`PseudoLabelConfig.score_threshold`, inside the FOV
-``tracked``     boxes of the flow-aware tracker (Sec. 3.2)
+``tracked``     boxes of the flow-aware tracker (Sec. 3.2), after its class check
+                (:mod:`fast3d.tracking.classes`: walking "cyclists" tracked as pedestrians)
 ``filtered``    after track filtering (Sec. 3.3)
 ``corrected``   after size / static correction (Sec. 3.3)
 ``recovered``   plus tracks recovered by flow consistency (Sec. 3.3)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import Fast3DError
 from ..records import Flow, Frame
+from ..tracking.motion import frame_times
 from ..tracking.threads import single_threaded
 from ..tracking.trackset import TrackSet
 from .backward import backward_complete
@@ -34,14 +35,6 @@ from .recovery import drop_duplicate_rows, recover_tracks, trim_recovered_tails
 
 #: the stages :func:`refine` returns, in order
 STAGES: tuple[str, ...] = ("tracked", "filtered", "corrected", "recovered", "completed")
-
-
-def frame_times(frames: list[Frame], default_dt: float) -> np.ndarray:
-    """``float64 (F,)`` timestamps, replaced by ``index * default_dt`` when not increasing."""
-    t = np.array([f.timestamp for f in frames], np.float64)
-    if t.size > 1 and not np.all(np.diff(t) > 0):
-        t = np.arange(t.size) * default_dt
-    return t
 
 
 @single_threaded

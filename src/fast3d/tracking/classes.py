@@ -22,6 +22,7 @@ import numpy as np
 from ..geometry import iou_bev
 from ..records import Boxes, Flow, Frame
 from .config import TrackerConfig
+from .motion import frame_times
 from .tracker import track_sequence
 from .trackset import TrackSet
 
@@ -37,7 +38,7 @@ def track_speeds(tracks: TrackSet, times: np.ndarray) -> np.ndarray:
     first = np.r_[True, t[1:] != t[:-1]]  # rows sorted by (track, frame): first row of each
     speed = np.linalg.norm(tracks.velocity[:, :2], axis=1)
     det = tracks.is_detection
-    for k in range(n):
+    for k in range(n):  # walking_cyclists passes the cyclist tracks only: a handful
         mine = t == k
         rows = np.flatnonzero(mine & ~first)
         flow = float(np.median(speed[rows])) if rows.size else 0.0
@@ -120,9 +121,7 @@ def track_with_class_check(frames: list[Frame], detections_world: list[Boxes],
     tracks = track_sequence(frames, detections_world, flows, cfg)
     if not cfg.walking_cyclists:
         return tracks, detections_world
-    t = np.array([f.timestamp for f in frames], np.float64)
-    times = t if t.size > 1 and np.all(np.diff(t) > 0) else np.arange(len(frames)) * cfg.default_dt
-    walking = walking_cyclists(tracks, cfg, times)
+    walking = walking_cyclists(tracks, cfg, frame_times(frames, cfg.default_dt))
     if not walking.any():
         return tracks, detections_world
     size = pedestrian_size(detections_world, cfg.pedestrian_size)

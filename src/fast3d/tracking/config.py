@@ -85,8 +85,8 @@ class TrackerConfig:
     seed 12's cyclist precision 8.3 -> 100 % at equal recall. ``False``: one tracking pass, the
     detector's classes."""
     walking_speed: float = 2.5
-    """m/s, the fastest median speed of a track :attr:`walking_cyclists` takes for a walking
-    pedestrian (walking is about 1.4 m/s; cycling 3-7 m/s)."""
+    """m/s, the fastest track speed :attr:`walking_cyclists` takes for a walking pedestrian
+    (walking is about 1.4 m/s; cycling 3-7 m/s)."""
     walking_min_rows: int = 5
     """Only tracks with at least this many boxes are judged (the length filter's 0.5 s at
     10 Hz, Sec. 3.3): a median speed over fewer frames is noise."""

@@ -17,6 +17,14 @@ from ..geometry import invert, transform_boxes
 from ..records import Flow, Frame
 
 
+def frame_times(frames: list[Frame], default_dt: float) -> np.ndarray:
+    """``float64 (F,)`` timestamps, replaced by ``index * default_dt`` when not increasing."""
+    t = np.array([f.timestamp for f in frames], np.float64)
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        t = np.arange(t.size) * default_dt
+    return t
+
+
 @nb.njit(cache=True)
 def _box_grid(boxes, margin, cell):
     """The BEV grid over the boxes' bounding squares (half side: bounding-circle radius plus
