@@ -60,3 +60,22 @@ def test_bad_input(scene):
         generate_pseudo_labels(frames, world, flows)
     with pytest.raises(ConfigError):
         PseudoLabelConfig(score_threshold=1.5)
+
+
+def test_a_walking_cyclist_comes_out_as_a_pedestrian():
+    """The tracked stage is the tracker's after its class check: a "cyclist" walking at 1.4 m/s
+    is labelled a pedestrian at every stage after thresholding; switched off, it stays a
+    cyclist."""
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.synthetic import detections_from_gt, line_scene
+    frames, flows = line_scene(15, velocity=(1.4, 0.0), cls="Cyclist", size=(1.7, 0.6, 1.7))
+    dets = detections_from_gt(frames, np.ones(15, bool))
+    out = generate_pseudo_labels(frames, dets, flows)
+    assert {c for b in out["thresholded"] for c in b.classes} == {"Cyclist"}
+    for stage in ("tracked", "completed"):
+        assert {c for b in out[stage] for c in b.classes} == {"Pedestrian"}
+    cfg = PseudoLabelConfig()
+    off = replace(cfg, tracker=replace(cfg.tracker, walking_cyclists=False))
+    out = generate_pseudo_labels(frames, dets, flows, off)
+    assert {c for b in out["completed"] for c in b.classes} == {"Cyclist"}
