@@ -186,6 +186,13 @@ def test_anchor_head_stands_its_anchors_on_the_ground_map(samples):
     near = torch.cdist(dec[:, :2], gt[:, :2]).argmin(1)
     torch.testing.assert_close(dec[:, 2], gt[near, 2], atol=1e-4, rtol=0)
     torch.testing.assert_close(dec[:, 3:6], gt[near, 3:6], atol=1e-4, rtol=0)
-    # an old run (no anchor_ground): no ground map, fixed anchor heights
+    # an old run (no anchor_ground): no ground map; zero residuals decode at the fixed anchor_z
     old = PillarDetector(replace(det, anchor_ground=False)).eval()
-    assert "z_ref" not in old([cloud])
+    out_old = old([cloud])
+    assert "z_ref" not in out_old
+    zero_old = dict(out_old, box=torch.zeros_like(out_old["box"]),
+                    cls=torch.full_like(out_old["cls"], 5.0))
+    (dec_old, _, cls_old), = old.head.decode(zero_old)
+    torch.testing.assert_close(dec_old[:, 2], torch.tensor(det.anchor_z)[cls_old])
+    with pytest.raises(ConfigError, match="anchor_ground"):
+        PillarDetector(replace(det, z_reference=False))

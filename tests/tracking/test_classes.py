@@ -60,8 +60,8 @@ def test_relabelled_detections_take_the_sequences_pedestrian_size_and_yield_to_i
         extra = [ped]
         if 3 <= i <= 5:
             same = dets[i].boxes.copy()
-            same[:, 3:6] = (0.9, 0.7, 1.8)
-            same[:, 2] = 0.9
+            same[:, 3:6] = (0.92, 0.72, 1.82)  # the detector's own box, told apart by its size
+            same[:, 2] = 0.91
             extra.append(same)
         b = np.concatenate([dets[i].boxes] + extra)
         cls = np.r_[dets[i].classes, ["Pedestrian"] * (len(b) - len(dets[i]))]
@@ -72,12 +72,16 @@ def test_relabelled_detections_take_the_sequences_pedestrian_size_and_yield_to_i
     # one track on the walking object (its pedestrian boxes of frames 3-5 join it), one far away
     assert tracks.num_tracks == 2
     assert [len(u) for u in used][2:7] == [2, 2, 2, 2, 2]
+    for i in (3, 4, 5):  # where both were reported, the detector's pedestrian box stays
+        assert sorted(used[i].boxes[:, 3].round(2).tolist()) == [0.9, 0.92]
     walker = int(np.argmin([abs(tracks.boxes[tracks.row_track == k][0, 1])
                             for k in range(tracks.num_tracks)]))
     rows = tracks.row_track == walker
     assert rows.sum() == len(frames)
-    np.testing.assert_allclose(tracks.det_boxes[rows & tracks.is_detection][:, 3:6], np.tile(
-        (0.9, 0.7, 1.8), (int((rows & tracks.is_detection).sum()), 1)), atol=1e-6)
+    det = rows & tracks.is_detection
+    want = np.where(np.isin(tracks.frame_index[det], [3, 4, 5])[:, None], (0.92, 0.72, 1.82),
+                    (0.9, 0.7, 1.8))
+    np.testing.assert_allclose(tracks.det_boxes[det][:, 3:6], want, atol=1e-6)
 
 
 def test_class_check_config_is_validated():
@@ -102,3 +106,21 @@ def test_detections_speed_stands_in_for_a_flow_that_missed_the_object():
     frames0, flows0, dets0 = _scene(0.0)
     assert not walking_cyclists(track_sequence(frames0, dets0, flows0), TrackerConfig(),
                                 times).any()
+
+
+def test_a_relabelled_detection_is_counted_again_in_its_new_box():
+    """The detector's point count belonged to the larger cyclist box: the relabelled detection
+    gets the count of its pedestrian-sized box (the filter's 15 points and the size
+    correction's top three read it)."""
+    from fast3d.geometry import count_points_in_boxes
+    frames, flows, dets = _scene(1.4)
+    counted = [d.with_(num_points=count_points_in_boxes(
+        f.points[:, :3], transform_boxes(d.boxes, np.linalg.inv(f.pose))).astype(np.int32))
+        for f, d in zip(frames, dets)]
+    tracks, used = track_with_class_check(frames, counted, flows)
+    assert tracks.classes.tolist() == ["Pedestrian"]
+    for f, u in zip(frames, used):
+        own = count_points_in_boxes(f.points[:, :3], transform_boxes(u.boxes, np.linalg.inv(f.pose)))
+        np.testing.assert_array_equal(tracks.det_num_points[tracks.frame_index == f.frame_index],
+                                      own)
+    assert (tracks.det_num_points < np.concatenate([d.num_points for d in counted])).all()

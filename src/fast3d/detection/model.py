@@ -38,6 +38,9 @@ def check_config(cfg: DetectorConfig) -> None:
     if cfg.ground_method not in ("min", "flat_mean"):
         raise ConfigError(f"detector: ground_method must be 'min' or 'flat_mean', got "
                           f"{cfg.ground_method!r}")
+    if cfg.head == "anchor" and cfg.anchor_ground and not cfg.z_reference:
+        raise ConfigError("detector: anchor_ground: true needs z_reference: true (the ground map "
+                          "the anchors stand on); set anchor_ground: false for fixed anchor heights")
     if not cfg.grid.absolute_z and not cfg.grid.height_feature:
         raise ConfigError("detector: absolute_z: false needs height_feature: true (no input "
                           "would tell the network how high a point is)")

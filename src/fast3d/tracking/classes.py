@@ -107,7 +107,9 @@ def relabel_detections(tracks: TrackSet, detections_world: list[Boxes], walking:
         drop = np.zeros(len(d), bool)
         if ped.size:
             drop[hit] = (iou_bev(boxes[hit], d.boxes[ped]) > overlap_iou).any(axis=1)
-        out[f] = d.with_(boxes=boxes, classes=classes).select(~drop)
+        # the detector's point count was the cyclist box's: -1 lets the tracker count the new box
+        pts = None if d.num_points is None else np.where(hit, -1, d.num_points).astype(np.int32)
+        out[f] = d.with_(boxes=boxes, classes=classes, num_points=pts).select(~drop)
         changed += int(hit.sum())
     return out, changed
 

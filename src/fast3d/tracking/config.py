@@ -110,7 +110,7 @@ class TrackerConfig:
                 raise ConfigError(f"TrackerConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.fov_deg is not None and not 0 < self.fov_deg <= 180:
             raise ConfigError(f"TrackerConfig.fov_deg must be in (0, 180] or None, got {self.fov_deg}")
-        if not self.walking_speed > self.moving_speed:
+        if self.walking_cyclists and not self.walking_speed > self.moving_speed:
             raise ConfigError(f"TrackerConfig.walking_speed must exceed moving_speed "
                               f"({self.moving_speed}), got {self.walking_speed}")
         if not self.walking_min_rows >= 1 or not all(v > 0 for v in self.pedestrian_size):
