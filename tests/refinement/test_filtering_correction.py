@@ -91,6 +91,9 @@ def test_config_validation():
         RefinementConfig(min_hit_ratio=1.5)
     with pytest.raises(ConfigError, match="recovery_min_detections"):
         RefinementConfig(recovery_min_detections=1)
+    with pytest.raises(ConfigError, match="height_all_classes"):
+        RefinementConfig(height_all_classes=("pedestrian",))  # misspelt: would switch it off
+    RefinementConfig(height_all_classes=(), static_classes=("Vehicle", "Cyclist"))
 
 
 def test_trim_empty_tails(make_tracks):

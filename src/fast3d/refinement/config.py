@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from ..errors import ConfigError
+from ..records import CLASS_NAMES
 from ..tracking.config import TrackerConfig
 
 
@@ -249,6 +250,10 @@ class RefinementConfig:
                   ("backward_motion_min_span", self.backward_motion_min_span > 0),
                   ("backward_motion_tolerance", self.backward_motion_tolerance >= 0),
                   ("backward_motion_rel_tolerance", self.backward_motion_rel_tolerance >= 0)]
+        # class lists: a misspelt name would silently switch a rule off
+        checks += [(name, set(getattr(self, name)) <= set(CLASS_NAMES))
+                   for name in ("height_all_classes", "static_classes", "motion_heading_classes",
+                                "height_classes")]
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"RefinementConfig.{name} has an invalid value {getattr(self, name)!r}")
