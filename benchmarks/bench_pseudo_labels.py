@@ -309,7 +309,7 @@ def kitti(args, noise: NoiseConfig) -> None:
     frames = [seq.frame(i) for i in range(len(seq))]
     flows = icp_flows(frames, "kitti_0000", args.cache)
     dets = [noisy_detections([f.boxes for f in frames], noise, seed=s) for s in range(10)]
-    q, _, _ = evaluate([(frames, flows)] * 10, dets, refinement_config(args.refine),
+    q, _, _ = evaluate([(frames, flows)] * 10, dets, refinement_config(args.refine, args.tracker),
                        before=args.before)
     print(table(q, f"KITTI tracking 0000 (real, {len(frames)} frames), ICP flow, GT -> noisy "
                    "detections, 10 noise draws pooled"))

@@ -51,20 +51,8 @@ def static_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig) ->
     detection centres all stay within ``cfg.static_max_spread`` of their mean."""
     t, det = tracks.row_track, tracks.is_detection
     n = tracks.num_tracks
-    first = np.full(n, -1)
-    last = np.full(n, -1)
-    rows = np.flatnonzero(det)
-    # rows are sorted by (track, frame): the first/last detection row of each track
-    g, i_first = np.unique(t[rows], return_index=True)
-    first[g] = rows[i_first]
-    g, i_last = np.unique(t[rows][::-1], return_index=True)
-    last[g] = rows[::-1][i_last]
-    speed = np.full(n, np.inf)
-    ok = first >= 0
-    span = times[tracks.frame_index[last[ok]]] - times[tracks.frame_index[first[ok]]]
-    dist = np.linalg.norm(tracks.det_boxes[last[ok], :2] - tracks.det_boxes[first[ok], :2], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        speed[ok] = np.where(span > 0, dist / np.where(span > 0, span, 1), np.nan)
+    has_det = tracks.per_track_count(det) > 0
+    speed = np.where(has_det, tracks.detection_speed(times), np.inf)
     flow_speed = _group_mean(np.linalg.norm(tracks.velocity[:, :2], axis=1)[:, None].astype(float),
                              t, np.ones(len(tracks)), n)[:, 0]
     speed = np.where(np.isnan(speed), flow_speed, speed)

@@ -33,21 +33,15 @@ def track_speeds(tracks: TrackSet, times: np.ndarray) -> np.ndarray:
     time between them; 0 with one detection). The second does not depend on the flow, which a
     flow estimator may miss on a small object (ICP left walking pedestrians nearly static)."""
     n = tracks.num_tracks
-    out = np.zeros(n)
+    flow = np.zeros(n)
     t = tracks.row_track
     first = np.r_[True, t[1:] != t[:-1]]  # rows sorted by (track, frame): first row of each
     speed = np.linalg.norm(tracks.velocity[:, :2], axis=1)
-    det = tracks.is_detection
     for k in range(n):  # walking_cyclists passes the cyclist tracks only: a handful
-        mine = t == k
-        rows = np.flatnonzero(mine & ~first)
-        flow = float(np.median(speed[rows])) if rows.size else 0.0
-        d = np.flatnonzero(mine & det)
-        span = times[tracks.frame_index[d[-1]]] - times[tracks.frame_index[d[0]]] if d.size else 0
-        chord = (float(np.hypot(*(tracks.det_boxes[d[-1], :2] - tracks.det_boxes[d[0], :2])))
-                 / span if span > 0 else 0.0)
-        out[k] = max(flow, chord)
-    return out
+        rows = np.flatnonzero((t == k) & ~first)
+        if rows.size:
+            flow[k] = np.median(speed[rows])
+    return np.maximum(flow, np.nan_to_num(tracks.detection_speed(times), nan=0.0))
 
 
 def walking_cyclists(tracks: TrackSet, cfg: TrackerConfig = TrackerConfig(),

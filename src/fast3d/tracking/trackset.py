@@ -179,6 +179,23 @@ class TrackSet:
         w = None if row_mask is None else np.asarray(row_mask, np.float64)
         return np.bincount(self.row_track, weights=w, minlength=self.num_tracks).astype(np.int64)
 
+    def detection_speed(self, times: np.ndarray) -> np.ndarray:
+        """``float64 (T,)`` m/s: BEV distance from each track's first to its last detection over
+        the time between them (``times`` per frame, s); NaN with no detection or no time span."""
+        n, t, det = self.num_tracks, self.row_track, self.is_detection
+        rows = np.flatnonzero(det)  # rows are sorted by (track, frame)
+        first, last = np.full(n, -1), np.full(n, -1)
+        g, i_first = np.unique(t[rows], return_index=True)
+        first[g] = rows[i_first]
+        g, i_last = np.unique(t[rows][::-1], return_index=True)
+        last[g] = rows[::-1][i_last]
+        out = np.full(n, np.nan)
+        ok = first >= 0
+        span = times[self.frame_index[last[ok]]] - times[self.frame_index[first[ok]]]
+        dist = np.linalg.norm(self.det_boxes[last[ok], :2] - self.det_boxes[first[ok], :2], axis=1)
+        out[ok] = np.where(span > 0, dist / np.where(span > 0, span, 1.0), np.nan)
+        return out
+
     def to_boxes(self, poses: list[np.ndarray] | None = None) -> list[Boxes]:
         """Per-frame :class:`Boxes`; with ``poses`` (sensor -> world, one per frame) in the sensor
         frame, otherwise in the world frame. Scores are track confidences, ``track_ids`` set."""
