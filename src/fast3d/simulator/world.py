@@ -140,14 +140,15 @@ def sidewalk_tiles(x0, x1, y0, y1, ring) -> np.ndarray:
     nx = int(_tile_count(x1 - x0))
     sx = (x1 - x0) / nx
     cx = x0 + (np.arange(nx) + 0.5) * sx
-    span = y1 - y0 - 2 * ring
-    ny = int(_tile_count(span))
-    sy = span / ny
-    cy = y0 + ring + (np.arange(ny) + 0.5) * sy
     rows = [np.stack([cx, np.full(nx, yc), np.full(nx, sx), np.full(nx, ring)], 1)
             for yc in (y0 + ring / 2, y1 - ring / 2)]
-    rows += [np.stack([np.full(ny, xc), cy, np.full(ny, ring), np.full(ny, sy)], 1)
-             for xc in (x0 + ring / 2, x1 - ring / 2)]
+    span = y1 - y0 - 2 * ring
+    if span > 0:  # (blocks are > 40 m; a block under two ring widths has no y-running slabs)
+        ny = int(_tile_count(span))
+        sy = span / ny
+        cy = y0 + ring + (np.arange(ny) + 0.5) * sy
+        rows += [np.stack([np.full(ny, xc), cy, np.full(ny, ring), np.full(ny, sy)], 1)
+                 for xc in (x0 + ring / 2, x1 - ring / 2)]
     return np.concatenate(rows)
 
 
