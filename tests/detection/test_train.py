@@ -125,8 +125,9 @@ def test_360_view_detects_behind_the_sensor(tmp_path, samples):
 
 def test_pedestrians_keep_the_window_minimum_ground_per_class(samples):
     from fast3d.detection.voxelize import ground_height_map, pillarize
-    det = replace(tiny_config("center").detector, size_prior=False)
-    assert det.ground_method == "flat_mean" and det.ground_min_classes == ("Pedestrian",)
+    base = tiny_config("center").detector
+    assert base.ground_method == "flat_mean" and base.ground_min_classes == ()  # the presets
+    det = replace(base, size_prior=False, ground_min_classes=("Pedestrian",))
     model = PillarDetector(det).eval()
     f, _ = samples[0]
     pil = pillarize([crop_points(frame_points(f, det.grid), det.grid, None)], det.grid)
@@ -164,7 +165,7 @@ def test_anchor_head_stands_its_anchors_on_the_ground_map(samples):
     f, boxes = samples[0]
     cloud = crop_points(frame_points(f, det.grid), det.grid, None)
     out = model([cloud])
-    assert "z_ref" in out and out["z_ref"].shape[1] == len(det.classes)
+    assert "z_ref" in out and out["z_ref"].shape[1] == 1  # one ground map for every class
     # zero residuals: every decoded box centre lies half its height above its cell's ground
     zero = dict(out, box=torch.zeros_like(out["box"]), cls=torch.full_like(out["cls"], 5.0))
     (dec, _, cls), = model.head.decode(zero)
@@ -172,8 +173,8 @@ def test_anchor_head_stands_its_anchors_on_the_ground_map(samples):
     ground = model.head.ground_z(out["z_ref"])[0].reshape(-1)
     top = torch.sigmoid(zero["cls"]).reshape(-1).topk(len(dec)).indices
     torch.testing.assert_close(dec[:, 2], ground[top])
-    assert (ground[top] - half - out["z_ref"][0].reshape(len(det.classes), -1).repeat_interleave(
-        2, 0).reshape(-1)[top]).abs().max() < 1e-5
+    zmap = out["z_ref"][0].reshape(1, -1).expand(len(det.classes), -1)
+    assert (ground[top] - half - zmap.repeat_interleave(2, 0).reshape(-1)[top]).abs().max() < 1e-5
     # the loss' targets decode back to the boxes they were assigned to (z on the ground map)
     labels, target, _ = model.head.targets(out, [boxes])
     pos = labels > 0

@@ -30,8 +30,9 @@ def test_height_and_bottom_come_from_the_points():
     np.testing.assert_allclose(out.boxes[:, 5], 1.6, atol=0.02)  # the roof's points
     np.testing.assert_allclose(out.boxes[:, 2] - out.boxes[:, 5] / 2, 0.0, atol=0.02)  # on the ground
     np.testing.assert_array_equal(out.boxes[:, [0, 1, 3, 4, 6]], ts.boxes[:, [0, 1, 3, 4, 6]])
-    # pedestrians are not measured (height_classes); the step can be switched off
-    ped, = height_from_points([_track(frames, "Pedestrian")], frames, flows)
+    # classes outside height_classes are not measured; the step can be switched off
+    cfg = RefinementConfig(height_classes=("Vehicle", "Cyclist"))
+    ped, = height_from_points([_track(frames, "Pedestrian")], frames, flows, cfg)
     np.testing.assert_array_equal(ped.boxes, _track(frames, "Pedestrian").boxes)
     off, = height_from_points([ts], frames, flows, RefinementConfig(height_from_points=False))
     assert off is ts

@@ -164,20 +164,21 @@ class DetectorConfig:
     mean absolute deviation of the vehicles' box bottoms from the reference (its median offset
     removed): ``min`` 5 m 0.098 m (the ``full`` model's vehicle z error was 0.097 m), 12 m 0.063;
     ``flat_mean`` 5 m 0.102, 12 m 0.045 (waymo-like val: 0.105 -> 0.036). Pedestrians: 0.32-0.37 m
-    with every reference (they stand on curbs, slabs and in front of walls); cyclists
-    0.002-0.009. Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the
+    with every reference, which was the simulator's flat sidewalk slabs on graded roads (fixed in
+    session 8; now ``min`` 5 m 0.091, ``flat_mean`` 12 m 0.053); cyclists 0.002-0.009. Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the
     vehicles' z MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0
-    (two trainings); pedestrians keep the minimum (``ground_min_classes``)."""
+    (two trainings); for pedestrians see ``ground_min_classes``."""
     ground_min_classes: tuple[str, ...] = ()
     """classes whose local ground stays the lowest point within ``GridConfig.height_window`` (the
     point feature's ground) whatever ``ground_method`` says; the head then holds one ground map
-    per class. The presets name ``Pedestrian``: with ``flat_mean`` over 12 m for every class the
-    ``full`` model's pedestrian z error grew from 0.14 to 0.21 m (MAE, kitti-like val) and its
-    AP_3D@0.5 fell from 47.2 to 21.0 while vehicles rose from 55.1 to 64.0 (session 6,
-    benchmarks/results/detection.md); pedestrians stand on slabs and curbs beside walls, where a
-    12 m window's flat ground is not theirs. With this field the next training gave pedestrians
-    31.3 (z MAE 0.161 m) and vehicles 59.3 (the vehicles' 4.7 points against 64.0 are training
-    noise: their ground is the same)."""
+    per class. Sessions 6-7 named ``Pedestrian`` in the presets: with ``flat_mean`` for every
+    class the ``full`` model's pedestrian AP_3D@0.5 had fallen from 47.2 to 21.0 (z MAE 0.14 ->
+    0.21 m). That was the simulator's sidewalks: flat slabs per block on graded roads, fixed in
+    session 8. On the fixed world (kitti-like val, one `full` training each, 16 epochs,
+    benchmarks/results/detection.md) ``("Pedestrian",)`` gave pedestrians 40.8 (z MAE 0.061 m)
+    and ``()`` 47.7 (0.053 m). The presets now use ``()``, one ground map for all classes. The
+    vehicles' 59.3 against 52.1 and the cyclists' 87.0 against 77.9 in those two trainings are
+    training noise: their ground is the same in both."""
     ground_band: float = 0.2
     """``flat_mean``: a ground pillar's lowest point lies at most this far above the lowest point
     within ``ground_window`` of it, m (the sidewalk slabs are 0.15 m)."""
@@ -261,9 +262,8 @@ def _quick() -> TrainConfig:
                       height_feature=True)
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
                                                z_reference=True, ground_method="flat_mean",
-                                               ground_window=12.0,
-                                               ground_min_classes=("Pedestrian",),
-                                               anchor_ground=True), epochs=8)
+                                               ground_window=12.0, anchor_ground=True),
+                       epochs=8)
 
 
 def _full() -> TrainConfig:
@@ -274,8 +274,7 @@ def _full() -> TrainConfig:
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True, ground_method="flat_mean",
-                         ground_window=12.0, ground_min_classes=("Pedestrian",),
-                         anchor_ground=True)
+                         ground_window=12.0, anchor_ground=True)
     return TrainConfig(detector=det, epochs=12, batch_size=4, lr=3e-3)
 
 

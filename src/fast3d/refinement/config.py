@@ -52,8 +52,8 @@ class RefinementConfig:
     also made them narrower: -0.12 -> -0.17 m, so only the height changes). Final pedestrian
     labels P / R at IoU 0.5, tuning seeds 11 / 12: 49.8 / 27.8 -> 54.7 / 30.6 and 65.2 / 38.6
     -> 67.1 / 39.7 %; all three sizes from all detections: 57.7 / 32.3 and 63.7 / 37.7 %.
-    Vehicles and cyclists have their heights measured from the points
-    (:attr:`height_from_points`)."""
+    Where :attr:`height_from_points` measures a track (:attr:`height_classes`), the
+    measurement replaces this height."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""
@@ -93,10 +93,15 @@ class RefinementConfig:
     flow): matched vehicle labels' height error median +0.164 -> +0.006 m (MAE 0.183 -> 0.093),
     centre height MAE 0.077 -> 0.059 m, share at 3-D IoU >= 0.7 64.1 -> 79.5 %; final vehicle
     labels P / R at IoU 0.7 61.7 / 51.9 -> 76.5 / 64.2 %; cyclists' height MAE 0.37 -> 0.015 m."""
-    height_classes: tuple[str, ...] = ("Vehicle", "Cyclist")
-    """Classes ``height_from_points`` measures. Pedestrians are left out: on the same labels their
-    height error grew (MAE 0.36 -> 0.55 m); they stand on curbs and slabs beside walls, where the
-    ring of ground around a 0.9 m box is not their ground."""
+    height_classes: tuple[str, ...] = ("Vehicle", "Cyclist", "Pedestrian")
+    """Classes ``height_from_points`` measures. Pedestrians were left out until session 8: their
+    height error grew (MAE 0.36 -> 0.55 m, session 6), because the simulator's sidewalks were
+    one flat slab per block, which on the graded road left 40 % of the sidewalk pedestrians with
+    their feet under the visible ground and 40 % on curbs over 0.3 m. With the sidewalks fixed
+    (session 8, ``fast3d.simulator.world``) and that world's `full` source model, final
+    pedestrian labels P / R at IoU 0.5 on the tuning seeds (4 x 100 waymo-like frames, GT flow)
+    went from 73.5 / 35.7 to 79.3 / 38.5 % (seed 11) and from 74.2 / 40.0 to 83.2 / 44.8 % (seed
+    12), and recovery's precision change from -1.6 / -4.0 to -0.3 / -1.1 points."""
     height_ground_margin: float = 4.0
     """Width of the ring around a box footprint whose lowest points are its ground, m (tried on
     the labels above: 1 / 2 / 4 / 6 / 8 m gave vehicle P / R at IoU 0.7 of 70.6 / 59.3, 73.1 /

@@ -6,7 +6,7 @@
 ``tracked``     the flow-aware tracker's output (Sec. 3.2)
 ``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points
 ``corrected``   top-3 mean size everywhere; mean position and heading for static vehicles;
-                empty tails after the last detection trimmed, vehicle and cyclist heights and
+                empty tails after the last detection trimmed, heights and
                 centre heights measured from the points (not in the paper)
 ``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
                 not in the paper: re-anchored on their detections, tails cut where their
