@@ -196,3 +196,36 @@ def test_recovered_rows_on_a_kept_tracks_object_are_dropped(make_tracks):
     assert out.frame_index.tolist() == [6, 7, 8, 9]
     assert len(drop_duplicate_rows(rec, kept, 0.99)) == len(rec)  # nearly identical boxes only
 
+
+
+def test_a_small_recovered_box_inside_a_kept_box_is_dropped(make_tracks):
+    """A "cyclist" riding on a car: IoU with the car's box stays small, its own area is inside."""
+    from fast3d.refinement.recovery import drop_duplicate_rows
+    car = make_tracks([{"track": 1, "frame": f, "box": [0.5 * f, 0, 0, 4.4, 2.0, 1.6, 0]}
+                       for f in range(5)])
+    # frames 0-2 on the car's front half (all of its area inside, IoU ~0.08); 3-4 beside it
+    rec = make_tracks([{"track": 9, "frame": f, "cls": "Cyclist",
+                        "box": [0.5 * f + 1.2, 0.0 if f < 3 else 2.5, 0, 1.5, 0.5, 1.2, 0]}
+                       for f in range(5)])
+    assert len(drop_duplicate_rows(rec, car, 0.1)) == 5  # the IoU test alone keeps them
+    out = drop_duplicate_rows(rec, car, 0.1, inside=0.5)
+    assert out.frame_index.tolist() == [3, 4]
+    assert len(drop_duplicate_rows(rec, car, None, None)) == 5
+    import pytest
+    from fast3d.errors import ConfigError
+    with pytest.raises(ConfigError):
+        RefinementConfig(recovery_duplicate_inside=0.0)
+
+
+def test_a_row_inside_a_larger_box_of_another_recovered_track_is_dropped(make_tracks):
+    from fast3d.refinement.recovery import drop_rows_inside_larger
+    ts = make_tracks([{"track": 1, "frame": f, "box": [0.5 * f, 0, 0, 4.4, 2.0, 1.6, 0]}
+                      for f in range(4)]
+                     + [{"track": 2, "frame": f, "cls": "Cyclist",
+                         "box": [0.5 * f + 1.2, 0.0 if f < 2 else 2.5, 0, 1.5, 0.5, 1.2, 0]}
+                        for f in range(4)])
+    out = drop_rows_inside_larger(ts, 0.5)
+    # the cyclist's rows on the car (frames 0-1) go; the car keeps all its rows
+    assert sorted(zip(out.track_id.tolist(), out.frame_index.tolist())) == \
+        [(1, 0), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3)]
+    assert drop_rows_inside_larger(ts, None) is ts

@@ -169,6 +169,15 @@ class RefinementConfig:
     often a fragment of an object another track already labels (on the benchmark's seed-7
     sequences one such pedestrian fragment, 43 rows over a kept track, was the whole -3 point
     precision drop of recovery at both IoU sets); the rule of :attr:`backward_stop_iou`."""
+    recovery_duplicate_inside: float | None = 0.5
+    """Recovered rows with more than this share of their BEV area inside a kept track's box of
+    the same frame are dropped too; ``None``: not (not in the paper). A small box on a large
+    object keeps a small IoU with it: on the benchmark's seed-7 sequences (the fixed world's
+    source model, session 8) one recovered "cyclist" track of 9 rows rode on a car that had its
+    own vehicle track, 60-81 % of its area inside the car's box at BEV IoU 0.05-0.06, and was the
+    whole precision drop of cyclist recovery (-4.1 points with GT flow, -15.8 with ICP flow).
+    The same share inside a larger box of another recovered track drops a row too (tuning seed
+    12: two such "cyclists" rode on cars that were recovered themselves)."""
     recovery_iou_type: str = "bev"
     """IoU kind of the recovery test, ``"bev"`` or ``"3d"`` (not in the paper; BEV as for
     association)."""
@@ -243,6 +252,8 @@ class RefinementConfig:
                    or self.recovery_anchor_bandwidth > 0),
                   ("recovery_duplicate_iou", self.recovery_duplicate_iou is None
                    or 0 <= self.recovery_duplicate_iou < 1),
+                  ("recovery_duplicate_inside", self.recovery_duplicate_inside is None
+                   or 0 < self.recovery_duplicate_inside <= 1),
                   ("recovery_tail", self.recovery_tail in ("keep", "motion", "cut")),
                   ("recovery_anchor", self.recovery_anchor in ("tracker", "detections")),
                   ("recovery_anchor_detections", self.recovery_anchor_detections is None

@@ -160,12 +160,15 @@ def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | No
     return rec.with_rows(origin=np.ones(len(rec), np.int8)), cand, score
 
 
-def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float) -> TrackSet:
-    """Remove the recovered rows whose box overlaps (BEV IoU > ``iou``) a kept track's box in the
-    same frame: the object already has a label there, a second one is a false positive at any
-    IoU threshold (not in the paper; the same rule as backward completion's
-    ``backward_stop_iou``)."""
-    if len(recovered) == 0 or len(kept) == 0:
+def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float | None,
+                        inside: float | None = None) -> TrackSet:
+    """Remove the recovered rows whose box overlaps a kept track's box in the same frame, with
+    BEV IoU above ``iou`` or with more than ``inside`` of its own BEV area (``None``: that test
+    off): the object already has a label there, a second one is a false positive at any IoU
+    threshold (not in the paper; the IoU test is backward completion's ``backward_stop_iou``;
+    the area test catches a small box on a large object, e.g. a "cyclist" on a car, whose IoU
+    with it stays small)."""
+    if len(recovered) == 0 or len(kept) == 0 or (iou is None and inside is None):
         return recovered
     from ..geometry import iou_bev
 
@@ -175,9 +178,42 @@ def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float) -> Trac
     for f in np.unique(recovered.frame_index):
         r = np.flatnonzero(recovered.frame_index == f)
         k = k_order[kb[f]:kb[f + 1]]
-        if k.size:
-            drop[r] = (iou_bev(recovered.boxes[r], kept.boxes[k]) > iou).any(axis=1)  # (R_f, K_f)
+        if not k.size:
+            continue
+        rb, kbx = recovered.boxes[r], kept.boxes[k]
+        o = iou_bev(rb, kbx)  # (R_f, K_f)
+        d = np.zeros(r.size, bool)
+        if iou is not None:
+            d |= (o > iou).any(axis=1)
+        if inside is not None:
+            a_r, a_k = rb[:, 3] * rb[:, 4], kbx[:, 3] * kbx[:, 4]
+            inter = o * (a_r[:, None] + a_k[None, :]) / (1.0 + o)  # IoU = I / (A + B - I)
+            d |= (inter > inside * a_r[:, None]).any(axis=1)
+        drop[r] = d
     return recovered if not drop.any() else recovered.rows(~drop)
+
+
+def drop_rows_inside_larger(tracks: TrackSet, inside: float | None) -> TrackSet:
+    """Remove the rows with more than ``inside`` of their BEV area inside a larger box of another
+    track of ``tracks`` in the same frame (``None``: none removed; not in the paper). Among
+    recovered tracks, a "cyclist" on a car that was itself recovered has no kept track to meet
+    in :func:`drop_duplicate_rows`."""
+    if inside is None or len(tracks) == 0:
+        return tracks
+    from ..geometry import iou_bev
+
+    drop = np.zeros(len(tracks), bool)
+    for f in np.unique(tracks.frame_index):
+        r = np.flatnonzero(tracks.frame_index == f)
+        if r.size < 2:
+            continue
+        b = tracks.boxes[r]
+        o = iou_bev(b, b)
+        a = b[:, 3] * b[:, 4]
+        inter = o * (a[:, None] + a[None, :]) / (1.0 + o)
+        other = tracks.track_id[r][:, None] != tracks.track_id[r][None, :]
+        drop[r] = ((inter > inside * a[:, None]) & (a[None, :] > a[:, None]) & other).any(axis=1)
+    return tracks if not drop.any() else tracks.rows(~drop)
 
 
 def _detection_bounds(tracks: TrackSet):

@@ -31,7 +31,8 @@ from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
 from .height import height_from_points
-from .recovery import drop_duplicate_rows, recover_tracks, trim_recovered_tails
+from .recovery import (drop_duplicate_rows, drop_rows_inside_larger, recover_tracks,
+                       trim_recovered_tails)
 
 #: the stages :func:`refine` returns, in order
 STAGES: tuple[str, ...] = ("tracked", "filtered", "corrected", "recovered", "completed")
@@ -60,8 +61,9 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
     corrected, rec = height_from_points([corrected, rec], frames, flows, cfg)
-    if cfg.recovery_duplicate_iou is not None:
-        rec = drop_duplicate_rows(rec, corrected, cfg.recovery_duplicate_iou)
+    rec = drop_duplicate_rows(rec, corrected, cfg.recovery_duplicate_iou,
+                              cfg.recovery_duplicate_inside)
+    rec = drop_rows_inside_larger(rec, cfg.recovery_duplicate_inside)
     recovered = TrackSet.concatenate([corrected, rec])
     completed = backward_complete(recovered, frames, flows, cfg)
     return {"tracked": tracks, "filtered": filtered, "corrected": corrected,
