@@ -3,8 +3,9 @@
 Steps (each reuses what an earlier run left in ``--work``):
 
 1. simulate ``kitti-like`` (source) and ``waymo-like`` (target) train/val datasets if absent;
-2. train source-only (SO) models on kitti-like train (each ``--heads``) and a fully supervised
-   (FS) center model on waymo-like train;
+2. train source-only (SO) models on kitti-like train (each ``--heads``), a fully supervised
+   (FS) center model on waymo-like train and, with ``--models SN``, a statistically normalised
+   (SN) center model (kitti-like train, objects resized to waymo-like train's mean sizes);
 3. detect kitti-like val and waymo-like val (SO, SO + three-scale TTA, FS), timing each;
    (source-only models first get their score calibration fitted on held-out labelled source
    frames, ``kitti-like-calib``; the "raw scores" row repeats TTA without it);
@@ -117,10 +118,24 @@ def _finished(cfg, out: Path) -> bool:
     return saved == cfg and load_checkpoint(out)["epoch"] >= cfg.epochs
 
 
-def train(data: Path, cfg, out: Path, device: str) -> dict:
+def sn_samples(source: Path, target: Path):
+    """Statistical normalisation (Table 3's weakly supervised baseline): source frames whose
+    labelled objects are resized to the target's mean sizes (target label statistics)."""
+    from fast3d.baselines import mean_sizes, normalize_frame, size_deltas
+    src, tgt = DatasetSamples(source), DatasetSamples(target)
+    deltas = size_deltas(mean_sizes(b for _, b in src), mean_sizes(b for _, b in tgt))
+    print("SN size deltas (l, w, h m): " + ", ".join(
+        f"{k} {np.round(v, 3).tolist()}" for k, v in deltas.items()), flush=True)
+    for f, _ in src:
+        g = normalize_frame(f, deltas)
+        yield g, g.boxes
+
+
+def train(data: Path | tuple[Path, Path], cfg, out: Path, device: str) -> dict:
     t0 = time.perf_counter()
     if not _finished(cfg, out):  # trained by an earlier call (or `fast3d train`): reuse it
-        train_detector(DatasetSamples(data), cfg, out, device=device, progress=False)
+        samples = sn_samples(*data) if isinstance(data, tuple) else DatasetSamples(data)
+        train_detector(samples, cfg, out, device=device, progress=False)
     hist = json.loads((out / "train_log.json").read_text())["history"]
     return {"wall_s": time.perf_counter() - t0, "epochs": len(hist),
             "frames_per_s": float(np.mean([h["frames_per_s"] for h in hist])),
@@ -168,6 +183,10 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write all figures here")
     ap.add_argument("--skip-fs", action="store_true",
                     help="source-only models only (no FS-center on waymo-like train)")
+    ap.add_argument("--models", nargs="+", choices=["SO", "FS", "SN"], default=["SO", "FS"],
+                    help="which models to train and score (SN: center head on kitti-like train "
+                         "with objects resized to waymo-like train's mean sizes); one process "
+                         "per model lets them train side by side")
     ap.add_argument("--no-calibration", action="store_true",
                     help="keep the source models' raw scores (no calibration on kitti-like-calib)")
     ap.add_argument("--speed-only", action="store_true",
@@ -197,12 +216,16 @@ def main() -> None:
     cfg = load_config(args.preset)
     if args.epochs:
         cfg = replace(cfg, epochs=args.epochs)
-    models = [(f"SO-{h}", "kitti-like-train", with_head(cfg, h)) for h in args.heads]
-    if not args.skip_fs:
-        models.append(("FS-center", "waymo-like-train", with_head(cfg, "center")))
+    models = [(f"SO-{h}", data["kitti-like-train"], with_head(cfg, h)) for h in args.heads] \
+        if "SO" in args.models else []
+    if "FS" in args.models and not args.skip_fs:
+        models.append(("FS-center", data["waymo-like-train"], with_head(cfg, "center")))
+    if "SN" in args.models:
+        models.append(("SN-center", (data["kitti-like-train"], data["waymo-like-train"]),
+                       with_head(cfg, "center")))
     for name, split, c in models:
         run = args.work / "runs" / f"{args.preset}-{name}"
-        report[name] = {"train": train(data[split], c, run, args.device), "load": load()}
+        report[name] = {"train": train(split, c, run, args.device), "load": load()}
         if name.startswith("SO") and not args.no_calibration:
             cal = calibrate_run(run, DatasetSamples(data["kitti-like-calib"]), device=args.device)
             report[name]["calibration"] = {k: list(v) for k, v in cal.params.items()}

@@ -95,9 +95,10 @@ def model_detections(run_dir: str, frames, name: str, cache: Path | None):
 
 
 #: the refinement rules before 2026-12-12 (the paper's recovery and backward completion tests,
-#: without the motion check, re-anchoring, tail cut and duplicate drop added for precision)
+#: without the motion check, re-anchoring, tail cut and duplicate drops added for precision;
+#: the inside-area drops of 2026-12-17 were on in the "(before)" rows of that day's runs)
 BEFORE = dict(backward_motion_check=False, recovery_tail="keep", recovery_anchor="tracker",
-              recovery_duplicate_iou=None)
+              recovery_duplicate_iou=None, recovery_duplicate_inside=None)
 BEFORE_STAGES = ("recovered (before)", "completed (before)")
 
 

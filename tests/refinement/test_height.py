@@ -65,3 +65,36 @@ def test_without_ground_around_the_box_it_is_left_alone():
     np.testing.assert_array_equal(out.boxes, ts.boxes)
     with pytest.raises(ConfigError, match="height_max_change"):
         RefinementConfig(height_max_change=1.5)
+
+
+def _sidewalk_frame(curb_offset=2.3, slab=0.15):
+    """One frame (identity pose): a pedestrian standing on a sidewalk slab ``slab`` m above the
+    road, ``curb_offset`` m from the curb (the road at y < -curb_offset)."""
+    g = np.stack(np.meshgrid(np.arange(-6, 6, 0.1), np.arange(-6, 6, 0.1)), -1).reshape(-1, 2)
+    g = g[(np.abs(g[:, 0]) > 0.5) | (np.abs(g[:, 1]) > 0.5)]
+    z = np.where(g[:, 1] > -curb_offset, slab, 0.0)
+    body = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 5), np.linspace(-0.2, 0.2, 5),
+                                np.linspace(slab + 0.35, slab + 1.7, 12)), -1).reshape(-1, 3)
+    pts = np.concatenate([np.column_stack([g, z]), body]).astype(np.float32)
+    return Frame(pts, np.eye(4), 0.0, "s", 0)
+
+
+def test_a_pedestrian_near_the_curb_stands_on_the_sidewalk_with_a_narrow_ring():
+    frame = _sidewalk_frame()
+    box = np.array([[0.0, 0.0, 0.05 + 0.85, 0.8, 0.8, 1.7, 0.0]])  # bottom 0.1 m under the slab
+
+    def bottom(cfg, cls="Pedestrian"):
+        ts = TrackSet(np.zeros(1, np.int64), np.zeros(1, np.int64), box, np.full(1, 0.9),
+                      np.ones(1, bool), np.full(1, 100), box, np.full(1, 100), np.zeros((1, 3)),
+                      np.zeros(1), np.array([0]), np.array([cls]), 1)
+        out, = height_from_points([ts], [frame], [None], cfg)
+        return float(out.boxes[0, 2] - out.boxes[0, 5] / 2)
+    # a 4 m ring reaches the road one curb lower: the ground is a mix of road and slab
+    assert bottom(RefinementConfig(pedestrian_ground_margin=4.0)) < 0.12
+    # a ring that stays on the slab finds the slab
+    assert bottom(RefinementConfig(pedestrian_ground_margin=1.5)) == pytest.approx(0.15, abs=0.01)
+    # other classes keep height_ground_margin
+    cfg = RefinementConfig(pedestrian_ground_margin=1.5, height_ground_margin=4.0)
+    assert bottom(cfg, "Cyclist") < 0.12
+    with pytest.raises(ConfigError):
+        RefinementConfig(pedestrian_ground_margin=0.1)

@@ -1,7 +1,9 @@
 """Recovery by flow consistency and backward completion (Sec. 3.3), and the stage pipeline."""
 
 import numpy as np
+import pytest
 
+from fast3d.errors import ConfigError
 from fast3d.geometry import iou_bev, transform_boxes
 from fast3d.pseudo_labeling.synthetic import detections_from_gt, line_scene
 from fast3d.records import Flow
@@ -177,8 +179,6 @@ def test_reanchoring_bandwidth_follows_a_drifting_flow(make_tracks):
 
 
 def test_new_fields_validated():
-    import pytest
-    from fast3d.errors import ConfigError
     for bad in (dict(recovery_tail="drop"), dict(recovery_anchor="best"),
                 dict(recovery_anchor_detections=0), dict(backward_motion_window=0.0),
                 dict(backward_motion_tolerance=-1.0)):
@@ -211,10 +211,24 @@ def test_a_small_recovered_box_inside_a_kept_box_is_dropped(make_tracks):
     out = drop_duplicate_rows(rec, car, 0.1, inside=0.5)
     assert out.frame_index.tolist() == [3, 4]
     assert len(drop_duplicate_rows(rec, car, None, None)) == 5
-    import pytest
-    from fast3d.errors import ConfigError
-    with pytest.raises(ConfigError):
-        RefinementConfig(recovery_duplicate_inside=0.0)
+    for bad in (0.0, 1.0, 1.5):  # 1: nothing is more than all inside (a no-op)
+        with pytest.raises(ConfigError):
+            RefinementConfig(recovery_duplicate_inside=bad)
+
+
+def test_inside_share_partial_and_rotated(make_tracks):
+    from fast3d.refinement.recovery import drop_duplicate_rows, inside_share
+    kept_box = np.array([[0.0, 0, 0, 4, 2, 1.5, 0]])  # x in [-2, 2], y in [-1, 1]
+    rows = np.array([[2.2, 0, 0, 2, 0.5, 1, 0],          # x in [1.2, 3.2]: 40 % inside
+                     [1.8, 0, 0, 2, 0.5, 1, 0],          # x in [0.8, 2.8]: 60 % inside
+                     [0.0, 0, 0, 1.5, 0.5, 1, np.pi / 2],  # rotated, all inside
+                     [5.0, 0, 0, 1.5, 0.5, 1, 0]])       # apart
+    share = inside_share(iou_bev(rows, kept_box), rows, kept_box)[:, 0]
+    np.testing.assert_allclose(share, [0.4, 0.6, 1.0, 0.0], atol=1e-9)
+    kept = make_tracks([{"track": 1, "frame": f, "box": kept_box[0]} for f in range(4)])
+    rec = make_tracks([{"track": 9, "frame": f, "cls": "Cyclist", "box": rows[f]} for f in range(4)])
+    out = drop_duplicate_rows(rec, kept, None, inside=0.5)
+    assert out.frame_index.tolist() == [0, 3]  # 40 % and apart kept; 60 % and rotated dropped
 
 
 def test_a_row_inside_a_larger_box_of_another_recovered_track_is_dropped(make_tracks):
@@ -229,3 +243,38 @@ def test_a_row_inside_a_larger_box_of_another_recovered_track_is_dropped(make_tr
     assert sorted(zip(out.track_id.tolist(), out.frame_index.tolist())) == \
         [(1, 0), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3)]
     assert drop_rows_inside_larger(ts, None) is ts
+
+
+def test_rows_inside_a_box_of_the_same_size_are_kept(make_tracks):
+    """Only a strictly larger box swallows a row: two equal or equally sized overlapping boxes
+    are two objects side by side (or one duplicate the IoU test handles), not a rider."""
+    from fast3d.refinement.recovery import drop_rows_inside_larger
+    same = make_tracks([{"track": 1, "frame": 0, "box": [0, 0, 0, 4, 2, 1.5, 0]},
+                        {"track": 2, "frame": 0, "box": [0, 0, 0, 4, 2, 1.5, 0]},   # identical
+                        {"track": 3, "frame": 1, "box": [0, 0, 0, 4, 2, 1.5, 0]},
+                        {"track": 4, "frame": 1, "box": [0.8, 0, 0, 4, 2, 1.5, 0]}])  # 80 % inside
+    assert len(drop_rows_inside_larger(same, 0.5)) == 4
+    bigger = make_tracks([{"track": 3, "frame": 0, "box": [0, 0, 0, 4.2, 2.1, 1.5, 0]},
+                          {"track": 4, "frame": 0, "box": [0.8, 0, 0, 4, 2, 1.5, 0]}])
+    out = drop_rows_inside_larger(bigger, 0.5)
+    assert out.track_id.tolist() == [3]  # slightly larger is larger
+
+
+def test_refine_applies_both_inside_rules_with_the_configured_share(monkeypatch):
+    import importlib
+    R = importlib.import_module("fast3d.refinement.refine")  # the module; the package's `refine` is the function
+    calls = []
+    real_dup, real_larger = R.drop_duplicate_rows, R.drop_rows_inside_larger
+    monkeypatch.setattr(R, "drop_duplicate_rows", lambda rec, kept, iou, inside: (
+        calls.append(("dup", iou, inside)), real_dup(rec, kept, iou, inside))[1])
+    monkeypatch.setattr(R, "drop_rows_inside_larger", lambda ts, inside: (
+        calls.append(("larger", inside)), real_larger(ts, inside))[1])
+    frames, flows = line_scene(8, velocity=(6.0, 0.0), ego_speed=2.0)
+    dets = [d.with_(boxes=transform_boxes(d.boxes, f.pose), frame="world")
+            for f, d in zip(frames, detections_from_gt(frames, np.ones(8, bool)))]
+    tracks = track_sequence(frames, dets, flows)
+    for iou, inside in ((0.1, 0.5), (None, None), (0.2, 0.7)):
+        calls.clear()
+        refine(tracks, frames, flows, RefinementConfig(recovery_duplicate_iou=iou,
+                                                       recovery_duplicate_inside=inside))
+        assert calls == [("dup", iou, inside), ("larger", inside)]

@@ -165,8 +165,8 @@ class DetectorConfig:
     removed): ``min`` 5 m 0.098 m (the ``full`` model's vehicle z error was 0.097 m), 12 m 0.063;
     ``flat_mean`` 5 m 0.102, 12 m 0.045 (waymo-like val: 0.105 -> 0.036). Pedestrians: 0.32-0.37 m
     with every reference, which was the simulator's flat sidewalk slabs on graded roads (fixed in
-    session 8; now ``min`` 5 m 0.091, ``flat_mean`` 12 m 0.053); cyclists 0.002-0.009. Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the
-    vehicles' z MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0
+    session 8; now ``min`` 5 m 0.091, ``flat_mean`` 12 m 0.053); cyclists 0.002-0.009.
+    Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the vehicles' z MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0
     (two trainings); for pedestrians see ``ground_min_classes``."""
     ground_min_classes: tuple[str, ...] = ()
     """classes whose local ground stays the lowest point within ``GridConfig.height_window`` (the
@@ -176,9 +176,12 @@ class DetectorConfig:
     0.21 m). That was the simulator's sidewalks: flat slabs per block on graded roads, fixed in
     session 8. On the fixed world (kitti-like val, one `full` training each, 16 epochs,
     benchmarks/results/detection.md) ``("Pedestrian",)`` gave pedestrians 40.8 (z MAE 0.061 m)
-    and ``()`` 47.7 (0.053 m). The presets now use ``()``, one ground map for all classes. The
-    vehicles' 59.3 against 52.1 and the cyclists' 87.0 against 77.9 in those two trainings are
-    training noise: their ground is the same in both."""
+    and ``()`` 47.7 (0.053 m). The presets now use ``()``, one ground map for all classes. One
+    training each cannot separate 7 AP points from training noise (the vehicles' 59.3 against
+    52.1 and the cyclists' 87.0 against 77.9 are noise: their ground is the same in both); the
+    support is the error the change removes: no model involved, the box bottoms of pedestrians
+    lie 0.053 m from the ``flat_mean`` ground and 0.091 m from the window minimum, and the
+    trained pedestrians' share at IoU 0.5 with exact z was 74.5 % against 62.3 %."""
     ground_band: float = 0.2
     """``flat_mean``: a ground pillar's lowest point lies at most this far above the lowest point
     within ``ground_window`` of it, m (the sidewalk slabs are 0.15 m)."""

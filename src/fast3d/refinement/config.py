@@ -53,7 +53,7 @@ class RefinementConfig:
     labels P / R at IoU 0.5, tuning seeds 11 / 12: 49.8 / 27.8 -> 54.7 / 30.6 and 65.2 / 38.6
     -> 67.1 / 39.7 %; all three sizes from all detections: 57.7 / 32.3 and 63.7 / 37.7 %.
     Where :attr:`height_from_points` measures a track (:attr:`height_classes`), the
-    measurement replaces this height."""
+    measurement replaces it, clipped to a relative change of at most :attr:`height_max_change`."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""
@@ -106,6 +106,10 @@ class RefinementConfig:
     """Width of the ring around a box footprint whose lowest points are its ground, m (tried on
     the labels above: 1 / 2 / 4 / 6 / 8 m gave vehicle P / R at IoU 0.7 of 70.6 / 59.3, 73.1 /
     61.4, 76.5 / 64.2, 72.8 / 61.2, 68.9 / 57.9 %; without the step 61.7 / 51.9)."""
+    pedestrian_ground_margin: float = 4.0
+    """The ring width of :attr:`height_ground_margin` for pedestrians, m. A pedestrian on a
+    sidewalk stands about 2.3 m from the curb, so a 4 m ring reaches onto the road, one curb lower,
+    and the ground comes out below its feet."""
     height_ground_band: float = 0.2
     """Ground points lie within this of the ring's 5th-percentile height, m (the sidewalk slabs
     are 0.15 m)."""
@@ -236,6 +240,7 @@ class RefinementConfig:
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),
                   ("height_ground_margin", self.height_ground_margin > 0),
+                  ("pedestrian_ground_margin", self.pedestrian_ground_margin > 0.2),
                   ("height_ground_band", self.height_ground_band > 0),
                   ("height_min_points", self.height_min_points >= 1),
                   ("height_max_change", 0 <= self.height_max_change < 1),
@@ -253,7 +258,7 @@ class RefinementConfig:
                   ("recovery_duplicate_iou", self.recovery_duplicate_iou is None
                    or 0 <= self.recovery_duplicate_iou < 1),
                   ("recovery_duplicate_inside", self.recovery_duplicate_inside is None
-                   or 0 < self.recovery_duplicate_inside <= 1),
+                   or 0 < self.recovery_duplicate_inside < 1),
                   ("recovery_tail", self.recovery_tail in ("keep", "motion", "cut")),
                   ("recovery_anchor", self.recovery_anchor in ("tracker", "detections")),
                   ("recovery_anchor_detections", self.recovery_anchor_detections is None

@@ -8,7 +8,8 @@ labels; see ``RefinementConfig.height_from_points`` for what this step changed t
 ``height_classes``,
 
 - the *ground* is the mean height of the lowest points (within ``height_ground_band`` of their
-  5th percentile, lower rank) in a ring of ``height_ground_margin`` m around the box footprint, taking only
+  5th percentile, lower rank) in a ring of ``height_ground_margin`` m around the box footprint
+  (``pedestrian_ground_margin`` for pedestrians), taking only
   points the flow flags as ground where the flow knows it; not measured where the ring holds
   fewer than ``height_min_points`` such points or where a point of the footprint lies more than
   the band below it;
@@ -37,14 +38,14 @@ _CLEARANCE = 0.3
 
 
 def _ground_and_top(pts: np.ndarray, ground_flag: np.ndarray | None, box: np.ndarray,
-                    cfg: RefinementConfig) -> tuple[float, float]:
+                    cfg: RefinementConfig, ring_width: float) -> tuple[float, float]:
     """``(ground z, top z)`` of one sensor-frame box from the points of its enlarged query box
-    (NaN where not measurable)."""
+    (NaN where not measurable); the ground ring reaches ``ring_width`` m beyond the footprint."""
     c, s = np.cos(box[6]), np.sin(box[6])
     dx, dy = pts[:, 0] - box[0], pts[:, 1] - box[1]
     lx, ly = np.abs(dx * c + dy * s), np.abs(-dx * s + dy * c)
     hl, hw = box[3] / 2, box[4] / 2
-    ring = (lx > hl + 0.2) | (ly > hw + 0.2)
+    ring = ((lx > hl + 0.2) | (ly > hw + 0.2)) & (lx <= hl + ring_width) & (ly <= hw + ring_width)
     if ground_flag is not None:
         ring &= ground_flag
     if ring.sum() < cfg.height_min_points:
@@ -78,9 +79,12 @@ def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None
     boxes = np.concatenate([p.boxes for p in parts])
     frame_index = np.concatenate([p.frame_index for p in parts])
     sel = np.concatenate(sels)
+    ring_width = np.concatenate([np.where(p.classes[p.row_track] == "Pedestrian",
+                                          cfg.pedestrian_ground_margin, cfg.height_ground_margin)
+                                 for p in parts])
     n_rows = boxes.shape[0]
     ground, top, bottom = np.full(n_rows, np.nan), np.full(n_rows, np.nan), np.zeros(n_rows)
-    margin = 2.0 * cfg.height_ground_margin
+    margin = 2.0 * max(cfg.height_ground_margin, cfg.pedestrian_ground_margin)
     rows_all = np.flatnonzero(sel)
     order = rows_all[np.argsort(frame_index[rows_all], kind="stable")]
     bounds = np.flatnonzero(np.diff(frame_index[order])) + 1
@@ -102,7 +106,8 @@ def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None
         for k, r in enumerate(rows):
             pi = idx[indptr[k]:indptr[k + 1]]
             ground[r], top[r] = _ground_and_top(frame.points[pi, :3],
-                                                None if flag is None else flag[pi], bs[k], cfg)
+                                                None if flag is None else flag[pi], bs[k], cfg,
+                                                float(ring_width[r]))
     out, start = [], 0
     for p, sp in zip(parts, sels):
         end = start + len(p)

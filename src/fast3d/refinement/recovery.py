@@ -160,6 +160,15 @@ def recover_tracks(removed: TrackSet, frames: list[Frame], flows: list[Flow | No
     return rec.with_rows(origin=np.ones(len(rec), np.int8)), cand, score
 
 
+def inside_share(iou: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Share of each ``rows`` box's BEV area (``(R, 7)``) inside each ``cols`` box (``(C, 7)``),
+    from their BEV IoU matrix ``(R, C)``: IoU = I / (A + B - I), so I = IoU (A + B) / (1 + IoU).
+    ``(R, C)``, in [0, 1] up to rounding."""
+    a_r, a_c = rows[:, 3] * rows[:, 4], cols[:, 3] * cols[:, 4]
+    inter = iou * (a_r[:, None] + a_c[None, :]) / (1.0 + iou)
+    return inter / np.maximum(a_r[:, None], 1e-12)
+
+
 def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float | None,
                         inside: float | None = None) -> TrackSet:
     """Remove the recovered rows whose box overlaps a kept track's box in the same frame, with
@@ -186,9 +195,7 @@ def drop_duplicate_rows(recovered: TrackSet, kept: TrackSet, iou: float | None,
         if iou is not None:
             d |= (o > iou).any(axis=1)
         if inside is not None:
-            a_r, a_k = rb[:, 3] * rb[:, 4], kbx[:, 3] * kbx[:, 4]
-            inter = o * (a_r[:, None] + a_k[None, :]) / (1.0 + o)  # IoU = I / (A + B - I)
-            d |= (inter > inside * a_r[:, None]).any(axis=1)
+            d |= (inside_share(o, rb, kbx) > inside).any(axis=1)
         drop[r] = d
     return recovered if not drop.any() else recovered.rows(~drop)
 
@@ -208,11 +215,10 @@ def drop_rows_inside_larger(tracks: TrackSet, inside: float | None) -> TrackSet:
         if r.size < 2:
             continue
         b = tracks.boxes[r]
-        o = iou_bev(b, b)
         a = b[:, 3] * b[:, 4]
-        inter = o * (a[:, None] + a[None, :]) / (1.0 + o)
+        share = inside_share(iou_bev(b, b), b, b)  # (R_f, R_f)
         other = tracks.track_id[r][:, None] != tracks.track_id[r][None, :]
-        drop[r] = ((inter > inside * a[:, None]) & (a[None, :] > a[:, None]) & other).any(axis=1)
+        drop[r] = ((share > inside) & (a[None, :] > a[:, None]) & other).any(axis=1)
     return tracks if not drop.any() else tracks.rows(~drop)
 
 

@@ -11,7 +11,8 @@
 ``recovered``   ``corrected`` plus the removed tracks recovered by flow consistency (corrected;
                 not in the paper: re-anchored on their detections, tails cut where their
                 flow stops agreeing with their detections' motion, rows on an object that
-                already has a kept track dropped)
+                already has a kept track dropped, and rows mostly inside a larger box of
+                another recovered track)
 ``completed``   ``recovered`` extended backwards in time with reversed flow (not in the
                 paper: while the box's flow agrees with the track's detected motion)
 ==============  ===========================================================================
