@@ -51,9 +51,10 @@ def cell_name(box_type: str, iou_set: str, cls: str) -> str:
 def run_models(run: Path) -> dict[str, Path]:
     """Method name -> model folder of a run folder (SO, FS, each method's last cycle)."""
     models: dict[str, Path] = {}
+    order = lambda p: (p.name != "so", p.name == "fs", p.name)  # SO, the methods, FS
     for head_dir in sorted(p for p in run.iterdir() if (p / "so").is_dir()):
         head = head_dir.name
-        for d in sorted(head_dir.iterdir()):
+        for d in sorted(head_dir.iterdir(), key=order):
             if (d / "train" / "model" / "checkpoint.pt").is_file():
                 models[f"{head}/{d.name.upper()}"] = d / "train" / "model"
                 continue
@@ -85,7 +86,7 @@ def count_gt(gt: dict, fov: float = 45.0, max_range: float = 75.0) -> dict[str, 
     return counts
 
 
-def score(model: Path, frames: dict, gt: dict) -> dict:
+def score(model: Path, frames: dict, gt: dict, counts: dict[str, int]) -> dict:
     det = load_detector(model, device="cpu")
     t0, pred = time.perf_counter(), {}
     for sid, fs in frames.items():
@@ -94,7 +95,9 @@ def score(model: Path, frames: dict, gt: dict) -> dict:
     out = {"s_per_frame": (time.perf_counter() - t0) / sum(len(v) for v in frames.values())}
     for box_type, iou_set, cls in CELLS:
         m = res["metrics"][box_type][iou_set].get(f"{cls}/all/L1")
-        out[cell_name(box_type, iou_set, cls)] = None if m is None else 100 * m["ap"]
+        # a class without ground truth in view has no AP (the evaluator's 0 is not a score)
+        out[cell_name(box_type, iou_set, cls)] = None if m is None or not counts.get(cls) \
+            else 100 * m["ap"]
     return out
 
 
@@ -125,7 +128,7 @@ def main() -> None:
         for name, model in run_models(run).items():
             key = hashlib.sha1((model / "checkpoint.pt").read_bytes()).hexdigest()
             if key not in cache:
-                cache[key] = score(model, frames, gt)
+                cache[key] = score(model, frames, gt, counts)
             rows[name] = cache[key]
         report["runs"][str(run)] = rows
         print(f"\n### {run}\n")
