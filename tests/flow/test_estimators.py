@@ -48,14 +48,26 @@ def test_icp_is_accurate_on_synthetic_street(scene_pair):
 
 
 def test_icp_flow_does_not_depend_on_the_world_frame(scene_pair):
-    ft, fn, _, _ = scene_pair
+    """The estimator sees the world frame only through the alignment of its grids (voxels,
+    ground tiles, floor cells, all anchored at the world origin): a shift by whole cells of every
+    grid gives the same flow, far from the origin too; any other shift moves points across cell
+    borders, which changes single objects' fits by centimetres but not the accuracy."""
+    ft, fn, gt, _ = scene_pair
+    cfg = ICPFlowConfig()
     a = make_estimator("icp").estimate(ft, fn)
-    off = pose_from_xyz_yaw(-300.0, 40.0, 5.0, 0.0)           # translate the world frame
+    assert (np.linalg.norm(a.flow, axis=1) > 0.05).sum() > 100
+    whole = 112.0  # 320 x 0.35 (voxel), 560 x 0.2 (fine_voxel), 112 x 1 (floor_cell), 7 x 16 (ground tiles)
+    for cell in (cfg.voxel, cfg.fine_voxel, cfg.floor_cell, 16.0):
+        assert abs(whole / cell - round(whole / cell)) < 1e-9
+    off = pose_from_xyz_yaw(-3 * whole, whole, 5.0, 0.0)
     b = make_estimator("icp", workers=2).estimate(_shift_world(ft, off), _shift_world(fn, off))
-    moving = np.linalg.norm(a.flow, axis=1) > 0.05
-    assert moving.sum() > 100
-    agree = np.linalg.norm(a.flow - b.flow, axis=1) < 0.05
-    assert agree.mean() > 0.97
+    np.testing.assert_allclose(b.flow, a.flow, atol=1e-4)
+    np.testing.assert_array_equal(b.is_ground, a.is_ground)
+    off = pose_from_xyz_yaw(-300.0, 40.0, 5.0, 0.0)  # not whole cells
+    c = make_estimator("icp", workers=2).estimate(_shift_world(ft, off), _shift_world(fn, off))
+    acc = [float((np.linalg.norm(f.flow - gt.flow, axis=1) < 0.05).mean()) for f in (a, c)]
+    assert min(acc) > 0.93 and abs(acc[0] - acc[1]) < 0.03
+    assert (np.linalg.norm(a.flow - c.flow, axis=1) < 0.15).mean() > 0.99  # objects move ~1.1 m
 
 
 def test_static_world_gives_zero_flow(scene_pair):
