@@ -106,10 +106,15 @@ class RefinementConfig:
     """Width of the ring around a box footprint whose lowest points are its ground, m (tried on
     the labels above: 1 / 2 / 4 / 6 / 8 m gave vehicle P / R at IoU 0.7 of 70.6 / 59.3, 73.1 /
     61.4, 76.5 / 64.2, 72.8 / 61.2, 68.9 / 57.9 %; without the step 61.7 / 51.9)."""
-    pedestrian_ground_margin: float = 4.0
-    """The ring width of :attr:`height_ground_margin` for pedestrians, m. A pedestrian on a
-    sidewalk stands about 2.3 m from the curb, so a 4 m ring reaches onto the road, one curb lower,
-    and the ground comes out below its feet."""
+    pedestrian_ground_margin: float = 2.5
+    """The ring width of :attr:`height_ground_margin` for pedestrians, m (not in the paper). A
+    pedestrian on a sidewalk stands about 2.3 m from the curb, so a 4 m ring reaches onto the
+    road, one curb lower, and the ground comes out below its feet: sidewalk pedestrians' ground
+    truth boxes, raised 0.1 m, came out with median bottom errors of -0.077 / -0.025 / +0.001 m
+    with 4 / 2.5 / 1.5 m (simulator seeds 3-6; 1.5 m measured 78 of 90 rows). Final pedestrian
+    labels P / R at IoU 0.5, tuning seeds 11 / 12 (session 9's `full` source model, GT flow):
+    4 m 75.8 / 44.1 and 79.0 / 47.3 %; 2.5 m 78.1 / 45.5 and 79.5 / 47.6; 1.5 m 77.6 / 45.3 and
+    78.8 / 47.2 (benchmarks/results/pseudo_labels.md, session 9)."""
     height_ground_band: float = 0.2
     """Ground points lie within this of the ring's 5th-percentile height, m (the sidewalk slabs
     are 0.15 m)."""
