@@ -68,3 +68,15 @@ def test_pedestrians_stand_on_the_slab_the_sensor_sees(preset):
                                atol=1e-9)
     rise = bottom[on_block] - w.road_height(p[:, 0], p[:, 1])
     assert rise.min() > CURB - 0.08 and rise.max() < CURB + 0.08
+
+
+def test_blocks_too_small_for_their_sidewalk_rings_are_a_config_error():
+    from dataclasses import replace
+
+    from fast3d.errors import ConfigError
+    from fast3d.simulator.sequence import get_preset
+    from fast3d.simulator.world import make_grid
+    scene = get_preset("kitti-like").scene
+    make_grid(scene, 100.0, np.random.default_rng(0))  # the presets' blocks are ~46 m and more
+    with pytest.raises(ConfigError, match="curb to curb"):
+        make_grid(replace(scene, block=(20.0, 30.0)), 100.0, np.random.default_rng(0))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ConfigError
 from .presets import SceneConfig
 
 CURB = 0.15             # sidewalk height above the road, metres
@@ -87,7 +88,18 @@ class World:
 
 
 def make_grid(scene: SceneConfig, extent: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Road positions covering ``[-extent, extent]`` on both axes, with a road at ``y = 0``."""
+    """Road positions covering ``[-extent, extent]`` on both axes, with a road at ``y = 0``.
+
+    Raises:
+        ConfigError: the smallest block is not wider, curb to curb, than the raised rings along
+            its two opposite curbs (the sidewalk slabs of :func:`sidewalk_tiles` would overlap).
+    """
+    side = scene.block[0] - 2 * half_width(scene)
+    if not side > 2 * (scene.sidewalk + SETBACK_MAX):
+        raise ConfigError(f"SceneConfig.block: the smallest block, {scene.block[0]} m between road "
+                          f"centres, is {side:.1f} m curb to curb; it must exceed two sidewalk "
+                          f"rings, {2 * (scene.sidewalk + SETBACK_MAX):.1f} m")
+
     def axis():
         lo, hi = scene.block
         right = np.cumsum(rng.uniform(lo, hi, int(extent / lo) + 2))
@@ -143,7 +155,7 @@ def sidewalk_tiles(x0, x1, y0, y1, ring) -> np.ndarray:
     rows = [np.stack([cx, np.full(nx, yc), np.full(nx, sx), np.full(nx, ring)], 1)
             for yc in (y0 + ring / 2, y1 - ring / 2)]
     span = y1 - y0 - 2 * ring
-    if span > 0:  # (blocks are > 40 m; a block under two ring widths has no y-running slabs)
+    if span > 0:  # (make_grid refuses blocks under two ring widths; kept for direct calls)
         ny = int(_tile_count(span))
         sy = span / ny
         cy = y0 + ring + (np.arange(ny) + 0.5) * sy
