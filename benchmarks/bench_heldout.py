@@ -26,13 +26,12 @@ import argparse
 import hashlib
 import json
 import re
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from bench_detection import load_gt, run_detector  # benchmarks/ is on the path as the script's folder
 
-from fast3d.data import open_dataset
 from fast3d.detection import load_detector
 from fast3d.detection.voxelize import in_fov
 from fast3d.evaluation import closed_gap, evaluate_sequences
@@ -68,13 +67,6 @@ def run_models(run: Path) -> dict[str, Path]:
     return models
 
 
-def load_split(path: Path) -> tuple[dict, dict]:
-    ds = open_dataset(path)
-    frames = {sid: [ds.sequence(sid).frame(i) for i in range(len(ds.sequence(sid)))]
-              for sid in ds.sequence_ids()}
-    return frames, {sid: [f.boxes for f in fs] for sid, fs in frames.items()}
-
-
 def count_gt(gt: dict, fov: float = 45.0, max_range: float = 75.0) -> dict[str, int]:
     counts: dict[str, int] = {}
     for per in gt.values():
@@ -87,12 +79,9 @@ def count_gt(gt: dict, fov: float = 45.0, max_range: float = 75.0) -> dict[str, 
 
 
 def score(model: Path, frames: dict, gt: dict, counts: dict[str, int]) -> dict:
-    det = load_detector(model, device="cpu")
-    t0, pred = time.perf_counter(), {}
-    for sid, fs in frames.items():
-        pred[sid] = [b for i in range(0, len(fs), 4) for b in det.detect(fs[i:i + 4])]
+    pred, spf = run_detector(load_detector(model, device="cpu"), frames, None)
     res = evaluate_sequences(gt, pred)
-    out = {"s_per_frame": (time.perf_counter() - t0) / sum(len(v) for v in frames.values())}
+    out = {"s_per_frame": spf}
     for box_type, iou_set, cls in CELLS:
         m = res["metrics"][box_type][iou_set].get(f"{cls}/all/L1")
         # a class without ground truth in view has no AP (the evaluator's 0 is not a score)
@@ -116,7 +105,7 @@ def main() -> None:
         from fast3d.simulator import simulate_dataset
         simulate_dataset("waymo-like", args.data, sequences=args.sequences, frames=args.frames,
                          seed=args.seed)
-    frames, gt = load_split(args.data)
+    frames, gt = load_gt(args.data)
     counts = count_gt(gt)
     print(f"held-out set {args.data}: {sum(len(v) for v in frames.values())} frames; front-view "
           f"ground truth with points within 75 m: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
@@ -130,7 +119,8 @@ def main() -> None:
             if key not in cache:
                 cache[key] = score(model, frames, gt, counts)
             rows[name] = cache[key]
-        report["runs"][str(run)] = rows
+        gaps_of: dict[str, dict] = {}
+        report["runs"][str(run)] = {"models": rows, "closed_gap": gaps_of}
         print(f"\n### {run}\n")
         print("| model | " + " | ".join(names) + " |")
         print("|---|" + "---|" * len(names))
@@ -146,13 +136,12 @@ def main() -> None:
             for name, r in rows.items():
                 if name in (f"{head}/SO", f"{head}/FS") or not name.startswith(head + "/"):
                     continue
-                gaps = []
-                for n in names:
-                    ok = None not in (r[n], so[n], fs[n]) and fs[n] - so[n] >= 5.0
-                    g = closed_gap(r[n], so[n], fs[n]) if ok else None
-                    gaps.append("-" if g is None else f"{100 * g:.1f} %")
-                    r.setdefault("closed_gap", {})[n] = g
-                print(f"| {name} | " + " | ".join(gaps) + " |")
+                gaps = {n: closed_gap(r[n], so[n], fs[n])
+                        if None not in (r[n], so[n], fs[n]) and fs[n] - so[n] >= 5.0 else None
+                        for n in names}
+                gaps_of[name] = gaps
+                print(f"| {name} | " + " | ".join("-" if g is None else f"{100 * g:.1f} %"
+                                                  for g in gaps.values()) + " |")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
 

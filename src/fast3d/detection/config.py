@@ -166,8 +166,9 @@ class DetectorConfig:
     ``flat_mean`` 5 m 0.102, 12 m 0.045 (waymo-like val: 0.105 -> 0.036). Pedestrians: 0.32-0.37 m
     with every reference, which was the simulator's flat sidewalk slabs on graded roads (fixed in
     session 8; now ``min`` 5 m 0.091, ``flat_mean`` 12 m 0.053); cyclists 0.002-0.009.
-    Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the vehicles' z MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0
-    (two trainings); for pedestrians see ``ground_min_classes``."""
+    Trained (``full``, 16 epochs, session 6, benchmarks/results/detection.md): the vehicles' z
+    MAE 0.097 -> 0.072-0.077 m, kitti-like val Vehicle AP_3D@0.7 55.1 -> 59.3-64.0 (two
+    trainings); for pedestrians see ``ground_min_classes``."""
     ground_min_classes: tuple[str, ...] = ()
     """classes whose local ground stays the lowest point within ``GridConfig.height_window`` (the
     point feature's ground) whatever ``ground_method`` says; the head then holds one ground map

@@ -114,7 +114,8 @@ class RefinementConfig:
     with 4 / 2.5 / 1.5 m (simulator seeds 3-6; 1.5 m measured 78 of 90 rows). Final pedestrian
     labels P / R at IoU 0.5, tuning seeds 11 / 12 (session 9's `full` source model, GT flow):
     4 m 75.8 / 44.1 and 79.0 / 47.3 %; 2.5 m 78.1 / 45.5 and 79.5 / 47.6; 1.5 m 77.6 / 45.3 and
-    78.8 / 47.2 (benchmarks/results/pseudo_labels.md, session 9)."""
+    78.8 / 47.2 (benchmarks/results/pseudo_labels.md, session 9). Must exceed 0.2 m, where the
+    ring starts (points nearer the footprint count as the object's)."""
     height_ground_band: float = 0.2
     """Ground points lie within this of the ring's 5th-percentile height, m (the sidewalk slabs
     are 0.15 m)."""
