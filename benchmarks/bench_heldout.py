@@ -14,6 +14,10 @@ Steps:
    ``<head>/<method>/cycle<N>/train/model`` with the largest N): detect and evaluate;
 3. print the tables; ``--json`` writes every figure.
 
+``--models NAME=DIR ...`` adds model folders trained outside a run (e.g. ``bench_detection.py
+--models SN``'s ``full-SN-center``) as rows ``<head>/NAME`` of every run's tables, closed gap
+included.
+
 Usage::
 
     .venv/bin/python benchmarks/bench_heldout.py --data /tmp/heldout --runs /tmp/t9 /tmp/t9s1 \
@@ -67,6 +71,17 @@ def run_models(run: Path) -> dict[str, Path]:
     return models
 
 
+def extra_model(spec: str) -> tuple[str, Path]:
+    """``NAME=DIR`` -> (``<head>/NAME``, DIR) for a trained model folder outside a run."""
+    from fast3d.detection.checkpoint import read_run_config
+    name, sep, path = spec.partition("=")
+    if not sep or not name or not path:
+        raise SystemExit(f"--models {spec!r}: expected NAME=DIR")
+    if not (Path(path) / "checkpoint.pt").is_file():
+        raise SystemExit(f"{path}: no checkpoint.pt (not a trained model folder)")
+    return f"{read_run_config(Path(path)).detector.head}/{name}", Path(path)
+
+
 def count_gt(gt: dict, fov: float = 45.0, max_range: float = 75.0) -> dict[str, int]:
     counts: dict[str, int] = {}
     for per in gt.values():
@@ -94,6 +109,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="held-out waymo-like set (simulated if absent)")
     ap.add_argument("--runs", type=Path, nargs="+", required=True, help="finished fast3d run folders")
+    ap.add_argument("--models", nargs="*", default=[], metavar="NAME=DIR",
+                    help="more trained model folders, scored as rows <head>/NAME of every run")
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=704)
@@ -101,6 +118,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    extra = dict(extra_model(spec) for spec in args.models)
     if not (args.data / "dataset.json").is_file():
         from fast3d.simulator import simulate_dataset
         simulate_dataset("waymo-like", args.data, sequences=args.sequences, frames=args.frames,
@@ -114,7 +132,7 @@ def main() -> None:
     names = [cell_name(*c) for c in CELLS]
     for run in args.runs:
         rows = {}
-        for name, model in run_models(run).items():
+        for name, model in {**run_models(run), **extra}.items():
             key = hashlib.sha1((model / "checkpoint.pt").read_bytes()).hexdigest()
             if key not in cache:
                 cache[key] = score(model, frames, gt, counts)

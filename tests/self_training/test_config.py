@@ -60,3 +60,12 @@ def test_partial_yaml_overrides_the_named_preset(tmp_path):
     path.write_text("preset: nope\n")
     with pytest.raises(ConfigError, match="unknown preset 'nope'"):
         load_preset_file(path, RunConfig, PRESETS, "quick")
+
+
+def test_method_epochs_per_cycle():
+    assert MethodConfig("FAST3D").epochs_per_cycle is None  # inherits SelfTrainingConfig's 4
+    assert MethodConfig("FAST3D 12", epochs_per_cycle=12).epochs_per_cycle == 12
+    with pytest.raises(ConfigError, match="epochs_per_cycle"):
+        MethodConfig("FAST3D", epochs_per_cycle=0)
+    cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D", "epochs_per_cycle": 8}]})
+    assert cfg.methods[0].epochs_per_cycle == 8

@@ -30,7 +30,8 @@ def _cfg():
     sim = SimulationConfig(source_train_sequences=1, source_val_sequences=0, target_train_sequences=1,
                            target_val_sequences=1, frames=6)
     methods = (replace(FAST3D, tta=False, flow="zero"),
-               MethodConfig("Kalman tracker", labels="kalman", tta=False, flow="zero"))
+               MethodConfig("Kalman tracker", labels="kalman", tta=False, flow="zero",
+                            epochs_per_cycle=2))
     return RunConfig(preset="test", simulation=sim, self_training=SelfTrainingConfig(max_cycles=1, epochs_per_cycle=1),
                      methods=methods, statistical_normalization=False, device="cpu")
 
@@ -92,6 +93,9 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     so_cfg = read_run_config(out / "center/so/train/model")
     st_cfg = read_run_config(out / "center/fast3d/cycle1/train/model")
     assert st_cfg.detector == so_cfg.detector and st_cfg.lr == 3e-4
+    # a method's own epochs per cycle replace the run's (1 here)
+    assert st_cfg.epochs == 1 and read_run_config(out / "center/kalman_tracker/cycle1/train/model").epochs == 2
+    assert "Epochs per cycle set per method: Kalman tracker: 2." in text
 
     from fast3d.errors import ConfigError
     with pytest.raises(ConfigError, match="different config"):

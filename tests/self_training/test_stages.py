@@ -83,3 +83,13 @@ def test_methods_may_only_grow():
     assert not EXTENDS["methods"](more, one)  # a method of the finished run was dropped
     changed = [dict(one[0], recovery=False)] + more[1:]
     assert not EXTENDS["methods"](more, changed)  # FAST3D's finished stages would be stale
+
+
+def test_methods_of_an_older_run_folder_lack_settings_added_since():
+    from fast3d.self_training.config import FAST3D, config_to_dict
+    from fast3d.self_training.run import EXTENDS
+    new = [config_to_dict(FAST3D)]
+    old = [{k: v for k, v in new[0].items() if k != "epochs_per_cycle"}]  # written before it existed
+    assert EXTENDS["methods"](old, new)  # None inherits the run's setting, as the old code did
+    assert not EXTENDS["methods"](old, [dict(new[0], epochs_per_cycle=12)])  # a real change
+    assert not EXTENDS["methods"](new, old)  # a setting the folder has is not dropped silently

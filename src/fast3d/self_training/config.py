@@ -121,6 +121,16 @@ class MethodConfig:
     """track recovery by flow consistency (Sec. 3.3)"""
     backward_completion: bool = True
     """backward completion of track tails (Sec. 3.3)"""
+    epochs_per_cycle: int | None = None
+    """epochs of re-training per cycle for this method (count); ``None``: the run's
+    :attr:`SelfTrainingConfig.epochs_per_cycle` (4, Sec. 4.1). The paper's 4 epochs are
+    passes over ~200 Waymo sequences; over the embedded benchmark's few target frames they are
+    far fewer optimiser steps, which a row with more epochs measures"""
+
+    def __post_init__(self) -> None:
+        if self.epochs_per_cycle is not None and self.epochs_per_cycle < 1:
+            raise ConfigError(f"methods[{self.name!r}].epochs_per_cycle must be >= 1 or null, "
+                              f"got {self.epochs_per_cycle}")
 
 
 FAST3D = MethodConfig("FAST3D")

@@ -36,11 +36,19 @@ from . import steps as S
 SPLITS = ("source_train", "source_val", "target_train", "target_val")
 
 
+def _same_method(old: dict, new: dict | None) -> bool:
+    """Whether a method of a finished run is unchanged; a key the folder's config lacks (a
+    setting added to :class:`MethodConfig` since) matches where the new value is ``None``, the
+    convention for "inherit the run's setting", which is what the older code did."""
+    return new is not None and set(old) <= set(new) and all(
+        old.get(k) == v if k in old else v is None for k, v in new.items())
+
+
 def _adds_methods(old, new) -> bool:
     """``methods`` of a finished run may grow: each method it ran is still there unchanged (its
     stages live under ``<head>/<slug of its name>/``, so new names only add stages)."""
     by_name = {m.get("name"): m for m in new or []}
-    return all(by_name.get(m.get("name")) == m for m in old or [])
+    return all(_same_method(m, by_name.get(m.get("name"))) for m in old or [])
 
 
 #: run-config keys whose change leaves every finished stage valid (it adds stages, or rows of the
@@ -274,7 +282,8 @@ class Run:
             return labels
 
         def train(model: Path, labels, cycle: int):
-            cfg = S.retrain_config(so_model, st.epochs_per_cycle, st.lr, self.cfg.seed + cycle)
+            epochs = method.epochs_per_cycle or st.epochs_per_cycle
+            cfg = S.retrain_config(so_model, epochs, st.lr, self.cfg.seed + cycle)
             samples, n = self.samples("target_train", labels)
             return self.train_stage(f"{base}/cycle{cycle}/train", samples, n, cfg, init_from=model)
 

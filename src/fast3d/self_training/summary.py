@@ -21,6 +21,9 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
              f"{st.converged_agreement} (label-free rule; the paper only says 'until convergence').",
              "Pseudo-label precision / recall use the target training ground truth, for this "
              "report only; the pipeline never reads target labels."]
+    own = [f"{m.name}: {m.epochs_per_cycle}" for m in cfg.methods if m.epochs_per_cycle]
+    if own:
+        notes.append("Epochs per cycle set per method: " + ", ".join(own) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
