@@ -98,3 +98,33 @@ def test_a_pedestrian_near_the_curb_stands_on_the_sidewalk_with_a_narrow_ring():
     assert bottom(cfg, "Cyclist") < 0.12
     with pytest.raises(ConfigError):
         RefinementConfig(pedestrian_ground_margin=0.1)
+
+
+@pytest.mark.parametrize("with_flags", [True, False])
+def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags):
+    """_ground_and_top_rows (one compiled pass per frame) against _ground_and_top (NumPy, one
+    box): random boxes over a random scene with ground, objects, a gap above some of them."""
+    from fast3d.refinement.height import _CLEARANCE, _ground_and_top, _ground_and_top_rows
+    rng = np.random.default_rng(4)
+    cfg = RefinementConfig()
+    n = 20000
+    pts = np.c_[rng.uniform(-30, 30, (n, 2)), rng.normal(0.0, 0.05, n), np.zeros(n)]
+    obj = rng.random(n) < 0.3
+    pts[obj, 2] = rng.uniform(0.0, 2.5, obj.sum())
+    flag = pts[:, 2] < 0.15 if with_flags else None
+    boxes = np.c_[rng.uniform(-25, 25, (60, 2)), np.full(60, 0.8), rng.uniform(0.5, 5.0, (60, 2)),
+                  rng.uniform(1.0, 2.0, 60), rng.uniform(-np.pi, np.pi, 60)]
+    ring = np.where(rng.random(60) < 0.5, cfg.pedestrian_ground_margin, cfg.height_ground_margin)
+    idx_all, indptr = [], [0]
+    for b, r in zip(boxes, ring):  # every point within the query reach (a superset is fine)
+        sel = np.flatnonzero(np.hypot(*(pts[:, :2] - b[:2]).T) < np.hypot(*b[3:5]) / 2 + r * 1.5)
+        idx_all.append(sel)
+        indptr.append(indptr[-1] + sel.size)
+    idx = np.concatenate(idx_all)
+    g, t = _ground_and_top_rows(pts, np.zeros(1, np.bool_) if flag is None else flag, flag is not None,
+                                np.asarray(indptr), idx, boxes, ring, cfg.height_min_points,
+                                cfg.height_ground_band, cfg.height_max_gap, _CLEARANCE)
+    ref = np.array([_ground_and_top(pts[s, :3], None if flag is None else flag[s], b, cfg, float(r))
+                    for s, b, r in zip(idx_all, boxes, ring)])
+    np.testing.assert_allclose(np.c_[g, t], ref, rtol=0, atol=1e-9)  # NaN where NaN
+    assert np.isfinite(ref).all(axis=1).sum() >= 10 and np.isnan(ref[:, 1]).any()

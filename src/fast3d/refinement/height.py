@@ -21,11 +21,14 @@ The track's height is the largest ``top - ground`` over its boxes (a far car's r
 between two beams; the nearest frame sees it), limited to ``height_max_change`` relative to the
 corrected height, and every box is set on its own ground (``z = ground + h / 2``; the box keeps
 its bottom where its ground is unknown or more than ``height_max_shift`` away). Rows are handled one frame at a time, with one
-points-in-boxes call per frame.
+points-in-boxes call per frame and one compiled pass (:func:`_ground_and_top_rows`) over its
+rows; :func:`_ground_and_top` is the same rule for one box in NumPy, the reference the tests
+hold the compiled pass to.
 """
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from ..records import Flow, Frame
@@ -70,6 +73,63 @@ def _ground_and_top(pts: np.ndarray, ground_flag: np.ndarray | None, box: np.nda
     return ground, float(above[gap[0]] if gap.size else above[-1])
 
 
+@nb.njit(cache=True)
+def _ground_and_top_rows(pts, flag, has_flag, indptr, idx, boxes, ring_width, min_points, band,
+                         max_gap, clearance):
+    """:func:`_ground_and_top` for every box of one frame: ``pts (N, >=3)`` sensor points,
+    ``flag (N,)`` ground flags (read where ``has_flag``), CSR ``(indptr, idx)`` of each box's
+    query points, ``boxes (B, 7)`` sensor frame, ``ring_width (B,)`` m. Returns ``(ground (B,),
+    top (B,))``, NaN where not measured."""
+    n = boxes.shape[0]
+    ground = np.full(n, np.nan)
+    top = np.full(n, np.nan)
+    for k in range(n):
+        a, b = indptr[k], indptr[k + 1]
+        c, s = np.cos(boxes[k, 6]), np.sin(boxes[k, 6])
+        hl, hw, rw = boxes[k, 3] / 2, boxes[k, 4] / 2, ring_width[k]
+        il, iw = 0.45 * boxes[k, 3], 0.45 * boxes[k, 4]
+        zr = np.empty(b - a)
+        zi = np.empty(b - a)
+        nr = 0
+        ni = 0
+        for q in range(a, b):
+            p = idx[q]
+            dx, dy = pts[p, 0] - boxes[k, 0], pts[p, 1] - boxes[k, 1]
+            lx, ly = abs(dx * c + dy * s), abs(-dx * s + dy * c)
+            is_ground = has_flag and flag[p]
+            if ((lx > hl + 0.2) or (ly > hw + 0.2)) and lx <= hl + rw and ly <= hw + rw \
+                    and (is_ground or not has_flag):
+                zr[nr] = pts[p, 2]
+                nr += 1
+            if lx < il and ly < iw and not is_ground:
+                zi[ni] = pts[p, 2]
+                ni += 1
+        if nr < min_points:
+            continue
+        low = np.partition(zr[:nr], int(0.05 * (nr - 1)))[int(0.05 * (nr - 1))] + band
+        tot = 0.0
+        cnt = 0
+        for q in range(nr):
+            if zr[q] <= low:
+                tot += zr[q]
+                cnt += 1
+        g = tot / cnt
+        if ni and zi[:ni].min() < g - band:
+            continue
+        ground[k] = g
+        inner = zi[:ni]
+        above = np.sort(inner[inner > g + clearance])
+        if above.size < min_points:
+            continue
+        t = above[-1]
+        for q in range(above.size - 1):
+            if above[q + 1] - above[q] > max_gap:
+                t = above[q]
+                break
+        top[k] = t
+    return ground, top
+
+
 def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None],
              cfg: RefinementConfig) -> list[tuple[np.ndarray, ...]]:
     """Per part, ``(selected, ground, top, bottom)`` per row (sensor-frame heights; NaN where not
@@ -103,11 +163,11 @@ def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None
         bs[:, 3:5] -= margin
         bs[:, 5] -= 3.0
         bottom[rows] = bs[:, 2] - bs[:, 5] / 2
-        for k, r in enumerate(rows):
-            pi = idx[indptr[k]:indptr[k + 1]]
-            ground[r], top[r] = _ground_and_top(frame.points[pi, :3],
-                                                None if flag is None else flag[pi], bs[k], cfg,
-                                                float(ring_width[r]))
+        ground[rows], top[rows] = _ground_and_top_rows(
+            frame.points, np.zeros(1, np.bool_) if flag is None else np.asarray(flag, np.bool_),
+            flag is not None, indptr, idx, np.ascontiguousarray(bs), np.ascontiguousarray(ring_width[rows]),
+            int(cfg.height_min_points), float(cfg.height_ground_band), float(cfg.height_max_gap),
+            _CLEARANCE)
     out, start = [], 0
     for p, sp in zip(parts, sels):
         end = start + len(p)
