@@ -132,7 +132,10 @@ def main() -> None:
     names = [cell_name(*c) for c in CELLS]
     for run in args.runs:
         rows = {}
-        for name, model in {**run_models(run), **extra}.items():
+        own = run_models(run)
+        if clash := sorted(set(own) & set(extra)):
+            raise SystemExit(f"--models {clash}: the run {run} has rows of that name")
+        for name, model in {**own, **extra}.items():
             key = hashlib.sha1((model / "checkpoint.pt").read_bytes()).hexdigest()
             if key not in cache:
                 cache[key] = score(model, frames, gt, counts)

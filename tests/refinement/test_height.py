@@ -100,10 +100,12 @@ def test_a_pedestrian_near_the_curb_stands_on_the_sidewalk_with_a_narrow_ring():
         RefinementConfig(pedestrian_ground_margin=0.1)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("with_flags", [True, False])
-def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags):
+def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags, dtype):
     """_ground_and_top_rows (one compiled pass per frame) against _ground_and_top (NumPy, one
-    box): random boxes over a random scene with ground, objects, a gap above some of them."""
+    box): random boxes over a random scene with ground, objects, pits below some boxes (no
+    ground then), mis-flagged object points, boxes with few or no points."""
     from fast3d.refinement.height import _CLEARANCE, _ground_and_top, _ground_and_top_rows
     rng = np.random.default_rng(4)
     cfg = RefinementConfig()
@@ -111,10 +113,19 @@ def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags):
     pts = np.c_[rng.uniform(-30, 30, (n, 2)), rng.normal(0.0, 0.05, n), np.zeros(n)]
     obj = rng.random(n) < 0.3
     pts[obj, 2] = rng.uniform(0.0, 2.5, obj.sum())
-    flag = pts[:, 2] < 0.15 if with_flags else None
-    boxes = np.c_[rng.uniform(-25, 25, (60, 2)), np.full(60, 0.8), rng.uniform(0.5, 5.0, (60, 2)),
-                  rng.uniform(1.0, 2.0, 60), rng.uniform(-np.pi, np.pi, 60)]
-    ring = np.where(rng.random(60) < 0.5, cfg.pedestrian_ground_margin, cfg.height_ground_margin)
+    flag = pts[:, 2] < 0.15
+    flag[obj & (rng.random(n) < 0.1)] = True  # flow flags some object points as ground
+    pit = np.hypot(pts[:, 0] - 10, pts[:, 1] - 10) < 1.2  # object points well below the ground
+    pts[pit & obj, 2], flag[pit & obj] = -1.0, False
+    sparse = np.array([[52.0, 50.0, 0.0, 0.0], [48.0, 50.0, 0.01, 0.0], [50.0, 52.0, 0.0, 0.0]])
+    pts, flag = np.r_[pts, sparse].astype(dtype), np.r_[flag, [True] * 3]  # 3 < height_min_points
+    flag = flag if with_flags else None
+    m = 60
+    boxes = np.c_[rng.uniform(-25, 25, (m, 2)), np.full(m, 0.8), rng.uniform(0.5, 5.0, (m, 2)),
+                  rng.uniform(1.0, 2.0, m), rng.uniform(-np.pi, np.pi, m)]
+    boxes[:6, :2], boxes[:6, 3:5] = [10, 10], 4.0  # over the pit, which the ring does not reach
+    boxes[6:9, :2] = [[40, 0], [31, 31], [50, 50]]  # beyond the cloud: no or few points
+    ring = np.where(rng.random(m) < 0.5, cfg.pedestrian_ground_margin, cfg.height_ground_margin)
     idx_all, indptr = [], [0]
     for b, r in zip(boxes, ring):  # every point within the query reach (a superset is fine)
         sel = np.flatnonzero(np.hypot(*(pts[:, :2] - b[:2]).T) < np.hypot(*b[3:5]) / 2 + r * 1.5)
@@ -126,5 +137,8 @@ def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags):
                                 cfg.height_ground_band, cfg.height_max_gap, _CLEARANCE)
     ref = np.array([_ground_and_top(pts[s, :3], None if flag is None else flag[s], b, cfg, float(r))
                     for s, b, r in zip(idx_all, boxes, ring)])
-    np.testing.assert_allclose(np.c_[g, t], ref, rtol=0, atol=1e-9)  # NaN where NaN
-    assert np.isfinite(ref).all(axis=1).sum() >= 10 and np.isnan(ref[:, 1]).any()
+    # NaN where NaN; float32 points: the reference's mean is float32, the kernel's float64
+    np.testing.assert_allclose(np.c_[g, t], ref, rtol=0, atol=1e-9 if dtype == np.float64 else 1e-5)
+    assert np.isfinite(ref).all(axis=1).sum() >= 10  # ground and top
+    assert (np.isfinite(ref[:, 0]) & np.isnan(ref[:, 1])).any()  # ground, no top
+    assert np.isnan(ref[:6, 0]).all() and np.isnan(ref[6:9, 0]).any()  # no ground: pit, no points

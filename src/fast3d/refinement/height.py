@@ -165,7 +165,8 @@ def _measure(parts: list[TrackSet], frames: list[Frame], flows: list[Flow | None
         bottom[rows] = bs[:, 2] - bs[:, 5] / 2
         ground[rows], top[rows] = _ground_and_top_rows(
             frame.points, np.zeros(1, np.bool_) if flag is None else np.asarray(flag, np.bool_),
-            flag is not None, indptr, idx, np.ascontiguousarray(bs), np.ascontiguousarray(ring_width[rows]),
+            flag is not None, indptr, idx, np.ascontiguousarray(bs),
+            np.ascontiguousarray(ring_width[rows]),
             int(cfg.height_min_points), float(cfg.height_ground_band), float(cfg.height_max_gap),
             _CLEARANCE)
     out, start = [], 0

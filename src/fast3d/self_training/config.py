@@ -123,7 +123,7 @@ class MethodConfig:
     """backward completion of track tails (Sec. 3.3)"""
     epochs_per_cycle: int | None = None
     """epochs of re-training per cycle for this method (count); ``None``: the run's
-    :attr:`SelfTrainingConfig.epochs_per_cycle` (4, Sec. 4.1). The paper's 4 epochs are
+    :attr:`SelfTrainingConfig.epochs_per_cycle` (default 4, Sec. 4.1). The paper's 4 epochs are
     passes over ~200 Waymo sequences; over the embedded benchmark's few target frames they are
     far fewer optimiser steps, which a row with more epochs measures"""
 

@@ -282,7 +282,7 @@ class Run:
             return labels
 
         def train(model: Path, labels, cycle: int):
-            epochs = method.epochs_per_cycle or st.epochs_per_cycle
+            epochs = st.epochs_per_cycle if method.epochs_per_cycle is None else method.epochs_per_cycle
             cfg = S.retrain_config(so_model, epochs, st.lr, self.cfg.seed + cycle)
             samples, n = self.samples("target_train", labels)
             return self.train_stage(f"{base}/cycle{cycle}/train", samples, n, cfg, init_from=model)
@@ -389,7 +389,8 @@ def run_main(cfg: RunConfig, out: str | Path, log: Callable[[str], None] = print
     # where it runs does not change what it computes: the device may differ on resume
     extended = run.store.check_config(config_to_dict(cfg), ignore=("device",), extends=EXTENDS)
     if extended:
-        run.log(f"extending the run folder by {extended}: finished stages are kept")
+        run.log(f"the run folder's config differs in {extended} only by additions (methods, "
+                f"rows, or settings added since that keep what it did): finished stages are kept")
     run.log(f"fast3d run: preset {cfg.preset}, output {run.out}")
     run.simulate()
     results = {"preset": cfg.preset, "detectors": {}, "notes": [], "machine": machine()}
