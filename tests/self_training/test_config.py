@@ -69,3 +69,11 @@ def test_method_epochs_per_cycle():
         MethodConfig("FAST3D", epochs_per_cycle=0)
     cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D", "epochs_per_cycle": 8}]})
     assert cfg.methods[0].epochs_per_cycle == 8
+
+
+def test_an_imported_sn_model_needs_sn_on():
+    with pytest.raises(ConfigError, match="statistical_normalization: true"):
+        RunConfig(statistical_normalization_model="/x")
+    with pytest.raises(ConfigError, match="exactly one entry"):
+        RunConfig(statistical_normalization=True, statistical_normalization_model="/x",
+                  detector_heads=("center", "anchor"))

@@ -115,17 +115,19 @@ def test_run_with_imported_models(tmp_path, patched, monkeypatch):
                            target_val_sequences=1, frames=6)
     cfg = RunConfig(preset="test", simulation=sim, self_training=SelfTrainingConfig(max_cycles=1, epochs_per_cycle=1),
                     methods=(replace(FAST3D, tta=False, flow="zero"),), device="cpu",
-                    source_model=str(user), fully_supervised_model=str(user))
+                    source_model=str(user), fully_supervised_model=str(user),
+                    statistical_normalization=True, statistical_normalization_model=str(user))
     real_train = S.train
 
     def no_so_fs(samples, n, c, out_dir, *a, **k):
-        assert "/so/" not in str(out_dir) and "/fs/" not in str(out_dir)
+        assert not any(f"/{m}/" in str(out_dir) for m in ("so", "fs", "sn"))
         return real_train(samples, n, c, out_dir, *a, **k)
     monkeypatch.setattr(S, "train", no_so_fs)
     out = tmp_path / "run"
     R.run_main(cfg, out, log=lambda m: None, progress=False)
     res = json.loads((out / "report/results.json").read_text())
-    assert set(res["detectors"]["center"]["methods"]) == {"SO", "FAST3D", "FS"}
+    assert set(res["detectors"]["center"]["methods"]) == {"SO", "FAST3D", "FS", "SN"}
+    assert res["detectors"]["center"]["methods"]["SN"]["imported_from"] == str(user)
     assert (out / "center/so/train/model" / FILE).is_file() and not (user / FILE).exists()
     # the re-trained model keeps the source model's calibration
     assert (out / "center/fast3d/cycle1/train/model" / FILE).is_file()

@@ -50,3 +50,15 @@ def test_sn_trains_on_source_resized_to_target_sizes(tmp_path, monkeypatch):
     assert set(out["size_deltas"]) == set(got)
     # the points moved with the boxes: the frames differ from the source frames
     assert not np.allclose(seen["samples"][0][0].points, src[0].points)
+
+
+def test_an_sn_model_named_later_does_not_reuse_an_sn_trained_in_the_run(tmp_path, monkeypatch):
+    """A folder whose SN was trained in the run, then extended with an SN model to import: the
+    finished train stage holds the other model, so the run refuses instead of scoring it."""
+    from fast3d.errors import Fast3DError
+    run = R.Run(RunConfig(statistical_normalization=True, statistical_normalization_model=str(tmp_path / "user")),
+                tmp_path / "run", log=lambda m: None, progress=False)
+    run.store.run("center/sn/train", lambda d: {"model": "center/sn/train/model"})  # trained here
+    monkeypatch.setattr(R.Run, "eval_stage", lambda self, name, model: {"AP_3D": {}})
+    with pytest.raises(Fast3DError, match="not imported from"):
+        run.statistical_normalization("center")

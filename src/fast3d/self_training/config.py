@@ -176,6 +176,11 @@ class RunConfig:
     """train FS on the target training sequences' ground truth (upper bound, Sec. 4.1)"""
     statistical_normalization: bool = False
     """train SN: source labels resized to target mean sizes (weakly supervised, Sec. 4.1)"""
+    statistical_normalization_model: str | None = None
+    """run folder of an SN model trained outside the run (e.g. by ``benchmarks/bench_detection.py
+    --models SN`` on a larger source split), copied in and evaluated as the SN row instead of
+    training one on the run's source split (``None``: train it); needs
+    ``statistical_normalization``"""
     pseudo_labeling: PseudoLabelConfig = field(default_factory=PseudoLabelConfig)
     """the pseudo-label pipeline of FAST3D and the Kalman baseline: the 0.8 confidence threshold
     (Sec. 3.1), the pseudo-labelling field of view, the tracker (Sec. 3.2) and the refinement
@@ -207,9 +212,12 @@ class RunConfig:
                 raise ConfigError(f"run: unknown detector head {h!r} (center, anchor)")
         if not self.detector_heads:
             raise ConfigError("run: detector_heads must name at least one detector")
-        if (self.source_model or self.fully_supervised_model) and len(self.detector_heads) != 1:
-            raise ConfigError("run: source_model / fully_supervised_model need exactly one entry "
-                              "in detector_heads")
+        imported = self.source_model or self.fully_supervised_model or self.statistical_normalization_model
+        if imported and len(self.detector_heads) != 1:
+            raise ConfigError("run: source_model / fully_supervised_model / statistical_normalization_model "
+                              "need exactly one entry in detector_heads")
+        if self.statistical_normalization_model and not self.statistical_normalization:
+            raise ConfigError("run: statistical_normalization_model needs statistical_normalization: true")
 
 
 def _quick() -> RunConfig:
