@@ -56,7 +56,7 @@ def _adds_methods(old, new) -> bool:
 #: a run that has FAST3D: key -> (old, new) -> ok
 EXTENDS = {"methods": _adds_methods,
            "statistical_normalization": lambda old, new: True,
-           "statistical_normalization_model": lambda old, new: old is None,  # checked on import
+           "statistical_normalization_model": lambda old, new: old is None,  # import_stage checks
            "fully_supervised": lambda old, new: True,
            "bev_frames": lambda old, new: True}
 
@@ -189,15 +189,13 @@ class Run:
                 if (src / f).is_file():
                     shutil.copyfile(src / f, dst / f)
             return {"model": str(dst.relative_to(self.out)), "imported_from": str(src.resolve())}
-        return self.out / self.store.run(name, work)["model"]
-
-    def _check_imported(self, name: str, source: str) -> None:
-        """Refuse a finished stage that did not import ``source`` (e.g. an SN trained in the run
-        before the config named a model to import): its results would be the other model's."""
-        res = self.store.result(name) or {}
+        res = self.store.run(name, work)
+        # a stage finished earlier may hold another model (e.g. an SN trained in the run before
+        # the config named one to import): its results would be that model's
         if Path(res.get("imported_from", "")) != Path(source).resolve():
             raise Fast3DError(f"{self.out / name}: holds a model not imported from {source}; "
                               f"remove that folder (and its eval) or use a new --out")
+        return self.out / res["model"]
 
     def eval_stage(self, name: str, model: Path) -> dict:
         from ..detection import load_detector
@@ -315,7 +313,6 @@ class Run:
     def statistical_normalization(self, head: str) -> dict:
         if self.cfg.statistical_normalization_model:
             model = self.import_stage(f"{head}/sn/train", self.cfg.statistical_normalization_model, head)
-            self._check_imported(f"{head}/sn/train", self.cfg.statistical_normalization_model)
             return {"metrics": self.eval_stage(f"{head}/sn/eval", model),
                     "imported_from": self.cfg.statistical_normalization_model}
         from ..baselines import mean_sizes, normalize_frame, size_deltas
