@@ -100,13 +100,45 @@ def test_a_pedestrian_near_the_curb_stands_on_the_sidewalk_with_a_narrow_ring():
         RefinementConfig(pedestrian_ground_margin=0.1)
 
 
+def _ground_and_top_numpy(pts, ground_flag, box, cfg, ring_width):
+    """The rule of fast3d.refinement.height for one box, in NumPy (the code it had before the
+    compiled pass): ``(ground z, top z)``, NaN where not measurable."""
+    c, s = np.cos(box[6]), np.sin(box[6])
+    dx, dy = pts[:, 0] - box[0], pts[:, 1] - box[1]
+    lx, ly = np.abs(dx * c + dy * s), np.abs(-dx * s + dy * c)
+    hl, hw = box[3] / 2, box[4] / 2
+    ring = ((lx > hl + 0.2) | (ly > hw + 0.2)) & (lx <= hl + ring_width) & (ly <= hw + ring_width)
+    if ground_flag is not None:
+        ring &= ground_flag
+    if ring.sum() < cfg.height_min_points:
+        return np.nan, np.nan
+    z = pts[ring, 2]
+    k = int(0.05 * (z.size - 1))
+    ground = float(z[z <= np.partition(z, k)[k] + cfg.height_ground_band].mean())
+    inner = (lx < 0.45 * box[3]) & (ly < 0.45 * box[4])
+    if ground_flag is not None:
+        inner &= ~ground_flag
+    zin = pts[inner, 2]
+    # the object stands on its ground: none of its points may lie well below it (else the ring
+    # saw something else, e.g. a far car whose road is hidden behind it)
+    if zin.size and zin.min() < ground - cfg.height_ground_band:
+        return np.nan, np.nan
+    above = np.sort(zin[zin > ground + 0.3])
+    if above.size < cfg.height_min_points:
+        return ground, np.nan
+    # the object's top: the highest point reached from below without a vertical gap wider than
+    # height_max_gap (a branch or sign above the roof is not the roof)
+    gap = np.flatnonzero(np.diff(above) > cfg.height_max_gap)
+    return ground, float(above[gap[0]] if gap.size else above[-1])
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("with_flags", [True, False])
 def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags, dtype):
-    """_ground_and_top_rows (one compiled pass per frame) against _ground_and_top (NumPy, one
+    """_ground_and_top_rows (one compiled pass per frame) against _ground_and_top_numpy (one
     box): random boxes over a random scene with ground, objects, pits below some boxes (no
     ground then), mis-flagged object points, boxes with few or no points."""
-    from fast3d.refinement.height import _CLEARANCE, _ground_and_top, _ground_and_top_rows
+    from fast3d.refinement.height import _CLEARANCE, _ground_and_top_rows
     rng = np.random.default_rng(4)
     cfg = RefinementConfig()
     n = 20000
@@ -135,7 +167,7 @@ def test_the_compiled_pass_matches_the_numpy_rule_box_by_box(with_flags, dtype):
     g, t = _ground_and_top_rows(pts, np.zeros(1, np.bool_) if flag is None else flag, flag is not None,
                                 np.asarray(indptr), idx, boxes, ring, cfg.height_min_points,
                                 cfg.height_ground_band, cfg.height_max_gap, _CLEARANCE)
-    ref = np.array([_ground_and_top(pts[s, :3], None if flag is None else flag[s], b, cfg, float(r))
+    ref = np.array([_ground_and_top_numpy(pts[s, :3], None if flag is None else flag[s], b, cfg, r)
                     for s, b, r in zip(idx_all, boxes, ring)])
     # NaN where NaN; float32 points: the reference's mean is float32, the kernel's float64
     np.testing.assert_allclose(np.c_[g, t], ref, rtol=0, atol=1e-9 if dtype == np.float64 else 1e-5)

@@ -22,8 +22,7 @@ between two beams; the nearest frame sees it), limited to ``height_max_change`` 
 corrected height, and every box is set on its own ground (``z = ground + h / 2``; the box keeps
 its bottom where its ground is unknown or more than ``height_max_shift`` away). Rows are handled one frame at a time, with one
 points-in-boxes call per frame and one compiled pass (:func:`_ground_and_top_rows`) over its
-rows; :func:`_ground_and_top` is the same rule for one box in NumPy, the reference the tests
-hold the compiled pass to.
+rows (the tests hold it to a NumPy version of the rule, box by box).
 """
 
 from __future__ import annotations
@@ -40,46 +39,13 @@ from .config import RefinementConfig
 _CLEARANCE = 0.3
 
 
-def _ground_and_top(pts: np.ndarray, ground_flag: np.ndarray | None, box: np.ndarray,
-                    cfg: RefinementConfig, ring_width: float) -> tuple[float, float]:
-    """``(ground z, top z)`` of one sensor-frame box from the points of its enlarged query box
-    (NaN where not measurable); the ground ring reaches ``ring_width`` m beyond the footprint."""
-    c, s = np.cos(box[6]), np.sin(box[6])
-    dx, dy = pts[:, 0] - box[0], pts[:, 1] - box[1]
-    lx, ly = np.abs(dx * c + dy * s), np.abs(-dx * s + dy * c)
-    hl, hw = box[3] / 2, box[4] / 2
-    ring = ((lx > hl + 0.2) | (ly > hw + 0.2)) & (lx <= hl + ring_width) & (ly <= hw + ring_width)
-    if ground_flag is not None:
-        ring &= ground_flag
-    if ring.sum() < cfg.height_min_points:
-        return np.nan, np.nan
-    z = pts[ring, 2]
-    k = int(0.05 * (z.size - 1))
-    ground = float(z[z <= np.partition(z, k)[k] + cfg.height_ground_band].mean())
-    inner = (lx < 0.45 * box[3]) & (ly < 0.45 * box[4])
-    if ground_flag is not None:
-        inner &= ~ground_flag
-    zin = pts[inner, 2]
-    # the object stands on its ground: none of its points may lie well below it (else the ring
-    # saw something else, e.g. a far car whose road is hidden behind it)
-    if zin.size and zin.min() < ground - cfg.height_ground_band:
-        return np.nan, np.nan
-    above = np.sort(zin[zin > ground + _CLEARANCE])
-    if above.size < cfg.height_min_points:
-        return ground, np.nan
-    # the object's top: the highest point reached from below without a vertical gap wider than
-    # height_max_gap (a branch or sign above the roof is not the roof)
-    gap = np.flatnonzero(np.diff(above) > cfg.height_max_gap)
-    return ground, float(above[gap[0]] if gap.size else above[-1])
-
-
 @nb.njit(cache=True)
 def _ground_and_top_rows(pts, flag, has_flag, indptr, idx, boxes, ring_width, min_points, band,
                          max_gap, clearance):
-    """:func:`_ground_and_top` for every box of one frame: ``pts (N, >=3)`` sensor points,
-    ``flag (N,)`` ground flags (read where ``has_flag``), CSR ``(indptr, idx)`` of each box's
-    query points, ``boxes (B, 7)`` sensor frame, ``ring_width (B,)`` m. Returns ``(ground (B,),
-    top (B,))``, NaN where not measured."""
+    """``(ground z, top z)`` of every sensor-frame box of one frame (the module docstring's
+    rule), NaN where not measurable: ``pts (N, >=3)`` sensor points, ``flag (N,)`` ground flags
+    (read where ``has_flag``), CSR ``(indptr, idx)`` of each box's enlarged query box's points,
+    ``boxes (B, 7)``, ``ring_width (B,)`` m, the ground ring's reach beyond the footprint."""
     n = boxes.shape[0]
     ground = np.full(n, np.nan)
     top = np.full(n, np.nan)
@@ -114,6 +80,8 @@ def _ground_and_top_rows(pts, flag, has_flag, indptr, idx, boxes, ring_width, mi
                 tot += zr[q]
                 cnt += 1
         g = tot / cnt
+        # the object stands on its ground: none of its points may lie well below it (else the
+        # ring saw something else, e.g. a far car whose road is hidden behind it)
         if ni and zi[:ni].min() < g - band:
             continue
         ground[k] = g
@@ -121,6 +89,8 @@ def _ground_and_top_rows(pts, flag, has_flag, indptr, idx, boxes, ring_width, mi
         above = np.sort(inner[inner > g + clearance])
         if above.size < min_points:
             continue
+        # the object's top: the highest point reached from below without a vertical gap wider
+        # than max_gap (a branch or sign above the roof is not the roof)
         t = above[-1]
         for q in range(above.size - 1):
             if above[q + 1] - above[q] > max_gap:

@@ -212,12 +212,15 @@ class RunConfig:
                 raise ConfigError(f"run: unknown detector head {h!r} (center, anchor)")
         if not self.detector_heads:
             raise ConfigError("run: detector_heads must name at least one detector")
-        imported = self.source_model or self.fully_supervised_model or self.statistical_normalization_model
-        if imported and len(self.detector_heads) != 1:
-            raise ConfigError("run: source_model / fully_supervised_model / statistical_normalization_model "
-                              "need exactly one entry in detector_heads")
+        imported = (self.source_model, self.fully_supervised_model,
+                    self.statistical_normalization_model)
+        if any(imported) and len(self.detector_heads) != 1:
+            raise ConfigError("run: source_model / fully_supervised_model / "
+                              "statistical_normalization_model need exactly one entry in "
+                              "detector_heads")
         if self.statistical_normalization_model and not self.statistical_normalization:
-            raise ConfigError("run: statistical_normalization_model needs statistical_normalization: true")
+            raise ConfigError("run: statistical_normalization_model needs "
+                              "statistical_normalization: true")
 
 
 def _quick() -> RunConfig:

@@ -289,7 +289,8 @@ class Run:
             return labels
 
         def train(model: Path, labels, cycle: int):
-            epochs = st.epochs_per_cycle if method.epochs_per_cycle is None else method.epochs_per_cycle
+            epochs = (st.epochs_per_cycle if method.epochs_per_cycle is None
+                      else method.epochs_per_cycle)
             cfg = S.retrain_config(so_model, epochs, st.lr, self.cfg.seed + cycle)
             samples, n = self.samples("target_train", labels)
             return self.train_stage(f"{base}/cycle{cycle}/train", samples, n, cfg, init_from=model)
@@ -312,9 +313,9 @@ class Run:
 
     def statistical_normalization(self, head: str) -> dict:
         if self.cfg.statistical_normalization_model:
-            model = self.import_stage(f"{head}/sn/train", self.cfg.statistical_normalization_model, head)
-            return {"metrics": self.eval_stage(f"{head}/sn/eval", model),
-                    "imported_from": self.cfg.statistical_normalization_model}
+            source = self.cfg.statistical_normalization_model
+            model = self.import_stage(f"{head}/sn/train", source, head)
+            return {"metrics": self.eval_stage(f"{head}/sn/eval", model), "imported_from": source}
         from ..baselines import mean_sizes, normalize_frame, size_deltas
         src = mean_sizes(b for per in self.gt("source_train") for b in per)
         tgt = mean_sizes(b for per in self.gt("target_train") for b in per)  # target statistics (weak)
