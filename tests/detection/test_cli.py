@@ -43,6 +43,15 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
+    # fine-tuning: the model's detector is kept, the training settings are the preset's
+    ft = tmp_path / "ft"
+    assert main(["train", "--data", str(dataset), "--config", str(cfg), "--out", str(ft),
+                 "--init-from", str(run), "--epochs", "1", "--threads", "1"]) == 0
+    assert f"from {run}" in capsys.readouterr().out
+    assert (ft / "config.yaml").read_text() == (run / "config.yaml").read_text()
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "ft2"),
+                 "--init-from", str(run), "--head", "anchor", "--threads", "1"]) == 2
+    assert "center head" in capsys.readouterr().err
 
 
 def test_bad_input_exits_2(tmp_path, dataset, capsys):

@@ -197,3 +197,31 @@ def test_anchor_head_stands_its_anchors_on_the_ground_map(samples):
     torch.testing.assert_close(dec_old[:, 2], torch.tensor(det.anchor_z)[cls_old])
     with pytest.raises(ConfigError, match="anchor_ground"):
         PillarDetector(replace(det, z_reference=False))
+
+
+def test_init_from_starts_from_the_models_weights(tmp_path, samples):
+    cfg = tiny_config("center", epochs=1)
+    base = train_detector(samples, cfg, tmp_path / "base", progress=False)
+    w0 = load_checkpoint(base)["model"]
+    # a fine-tuning at a vanishing learning rate keeps the weights it started from; a fresh
+    # training at that rate keeps its random initialisation instead
+    still = replace(cfg, lr=1e-12, seed=5)
+    ft = train_detector(samples, still, tmp_path / "ft", progress=False, init_from=base)
+    fresh = train_detector(samples, still, tmp_path / "fresh", progress=False)
+    w_ft, w_fresh = load_checkpoint(ft)["model"], load_checkpoint(fresh)["model"]
+    conv = next(k for k in w0 if k.endswith("weight") and w0[k].ndim == 4)
+    assert torch.allclose(w_ft[conv], w0[conv], atol=1e-6)
+    assert not torch.allclose(w_fresh[conv], w0[conv], atol=1e-3)
+    # a fresh optimiser and one-cycle schedule: the history holds the new epochs only
+    assert len(load_checkpoint(ft)["history"]) == 1
+    assert load_checkpoint(ft)["init_from"] == str(base.resolve())
+    # resuming the fine-tuned folder from another model is refused
+    with pytest.raises(ConfigError, match="initialised from"):
+        train_detector(samples, still, ft, progress=False, init_from=fresh)
+    # another architecture cannot start from these weights: the differing field is named
+    det = load_detector(base).cfg.detector
+    wide = replace(still, detector=replace(det, head_channels=det.head_channels + 8))
+    with pytest.raises(ConfigError, match="head_channels"):
+        train_detector(samples, wide, tmp_path / "wide", progress=False, init_from=base)
+    with pytest.raises(ConfigError, match="no checkpoint.pt"):
+        train_detector(samples, still, tmp_path / "x", progress=False, init_from=tmp_path / "nope")

@@ -61,10 +61,10 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     # first attempt is "killed" while training FS
     real_train = S.train
 
-    def dying(samples, n, cfg, out_dir, *a, **k):
+    def dying(samples, cfg, out_dir, *a, **k):
         if "fs" in str(out_dir):
             raise KeyboardInterrupt
-        return real_train(samples, n, cfg, out_dir, *a, **k)
+        return real_train(samples, cfg, out_dir, *a, **k)
     monkeypatch.setattr(S, "train", dying)
     with pytest.raises(KeyboardInterrupt):
         R.run_main(_cfg(), out, log=lines.append, progress=False)
@@ -119,9 +119,9 @@ def test_run_with_imported_models(tmp_path, patched, monkeypatch):
                     statistical_normalization=True, statistical_normalization_model=str(user))
     real_train = S.train
 
-    def no_so_fs(samples, n, c, out_dir, *a, **k):
+    def no_so_fs(samples, c, out_dir, *a, **k):
         assert not any(f"/{m}/" in str(out_dir) for m in ("so", "fs", "sn"))
-        return real_train(samples, n, c, out_dir, *a, **k)
+        return real_train(samples, c, out_dir, *a, **k)
     monkeypatch.setattr(S, "train", no_so_fs)
     out = tmp_path / "run"
     R.run_main(cfg, out, log=lambda m: None, progress=False)

@@ -36,13 +36,13 @@ def test_sn_trains_on_source_resized_to_target_sizes(tmp_path, monkeypatch):
     monkeypatch.setattr(R.Run, "train_cfg", lambda self, head: "cfg")
     seen = {}
 
-    def train_stage(self, name, samples, n, cfg, init_from=None):
-        seen["name"], seen["samples"], seen["n"] = name, list(samples), n
+    def train_stage(self, name, samples, cfg, init_from=None):
+        seen["name"], seen["samples"] = name, list(samples)
         return tmp_path / "model"
     monkeypatch.setattr(R.Run, "train_stage", train_stage)
     monkeypatch.setattr(R.Run, "eval_stage", lambda self, name, model: {"AP_3D": {}})
     out = run.statistical_normalization("center")
-    assert seen["name"] == "center/sn/train" and seen["n"] == 3 == len(seen["samples"])
+    assert seen["name"] == "center/sn/train" and len(seen["samples"]) == 3
     got = mean_sizes(b for _, b in seen["samples"])
     want = mean_sizes(f.boxes for f in tgt)
     for c in got:

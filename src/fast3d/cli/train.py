@@ -22,6 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, help="override the config's epochs")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--every", type=int, default=1, help="use every N-th frame (default 1)")
+    parser.add_argument("--init-from", metavar="RUN",
+                        help="start from this trained run folder's model (fine-tuning), with a "
+                             "fresh optimiser and schedule; its detector (architecture, anchors) "
+                             "replaces the config's, the training settings stay the config's")
     add_torch_arguments(parser)
     parser.add_argument("--no-resume", action="store_true",
                         help="start afresh even if the run folder holds a checkpoint")
@@ -34,10 +38,17 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import ConfigError
     from ..detection import DatasetSamples, load_config, train_detector, with_head
+    from ..detection.checkpoint import read_run_config
 
     cfg = load_config(args.config)
     if args.head:
         cfg = with_head(cfg, args.head)
+    if args.init_from:
+        detector = read_run_config(args.init_from).detector
+        if args.head and args.head != detector.head:
+            raise ConfigError(f"--head {args.head}: the --init-from model {args.init_from} has "
+                              f"the {detector.head} head")
+        cfg = replace(cfg, detector=detector)
     if args.epochs is not None:
         if args.epochs < 1:
             raise ConfigError(f"--epochs must be >= 1, got {args.epochs}")
@@ -45,9 +56,11 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
     samples = DatasetSamples(args.data, args.labels, every=args.every)
-    print(f"fast3d train: {len(samples)} frames, head {cfg.detector.head}, {cfg.epochs} epochs "
-          f"-> {args.out}")
+    start = f", from {args.init_from}" if args.init_from else ""
+    print(f"fast3d train: {len(samples)} frames, head {cfg.detector.head}, {cfg.epochs} epochs"
+          f"{start} -> {args.out}")
     t0 = time.perf_counter()
-    out = train_detector(samples, cfg, args.out, device=args.device, resume=not args.no_resume)
+    out = train_detector(samples, cfg, args.out, device=args.device, resume=not args.no_resume,
+                         init_from=args.init_from)
     print(f"fast3d train: done in {time.perf_counter() - t0:.0f} s; model in {out}")
     return 0

@@ -81,9 +81,24 @@ def _batches(n: int, size: int, rng: np.random.Generator) -> list[np.ndarray]:
     return [order[i:i + size] for i in range(0, n, size)]
 
 
+def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
+    """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s."""
+    from .checkpoint import read_run_config
+    if not (init_from / CHECKPOINT).is_file():
+        raise ConfigError(f"{init_from}: no {CHECKPOINT} to initialise from")
+    saved = read_run_config(init_from).detector
+    if saved != cfg.detector:
+        mine = config_to_dict(cfg)["detector"]
+        theirs = config_to_dict(replace(cfg, detector=saved))["detector"]
+        diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+        raise ConfigError(f"{init_from}: its detector differs from the training config's "
+                          f"({', '.join(diff)}); start from its config.yaml")
+    return load_checkpoint(init_from, map_location=dev)["model"]
+
+
 def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfig,
                    out_dir: str | Path, device: str = "auto", resume: bool = True,
-                   progress: bool = True) -> Path:
+                   progress: bool = True, init_from: str | Path | None = None) -> Path:
     """Train a built-in detector into the run folder ``out_dir``.
 
     Args:
@@ -94,12 +109,18 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         device: ``auto`` | ``cpu`` | ``cuda``.
         resume: continue from ``out_dir/checkpoint.pt`` when it exists (same config required).
         progress: show a tqdm bar with loss and frames per second.
+        init_from: a run folder whose model starts the training (fine-tuning; each FAST3D cycle
+            re-trains the current model, Sec. 3.4) with a fresh optimiser and one-cycle schedule;
+            its detector config must equal ``cfg.detector``. A resumed run keeps its own weights
+            and must name the same folder.
     Returns:
         ``out_dir`` (what :func:`~fast3d.detection.infer.load_detector` opens).
     Raises:
-        ConfigError: no samples with boxes, or a checkpoint of a different config in ``out_dir``.
+        ConfigError: no samples with boxes, a checkpoint of a different config (or initial
+            model) in ``out_dir``, or an ``init_from`` of another detector.
     """
     out_dir = Path(out_dir)
+    init = None if init_from is None else Path(init_from).resolve()
     dev = resolve_device(device)
     check_config(cfg.detector)
     prepared = [prepare_sample(f, b, cfg.detector) for f, b in train_samples]
@@ -125,7 +146,12 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
+        if state.get("init_from", str(init) if init else None) != (str(init) if init else None):
+            raise ConfigError(f"{out_dir}: its checkpoint was initialised from "
+                              f"{state.get('init_from')}, not {init}; use a new --out folder")
         start, history = int(state["epoch"]), list(state["history"])
+    elif init is not None:
+        model.load_state_dict(_initial_weights(init, cfg, dev))
     save_config(cfg, out_dir / "config.yaml")
 
     grid = cfg.detector.grid
@@ -163,7 +189,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         history.append(rec)
         save_checkpoint(out_dir, {"epoch": epoch + 1, "model": model.state_dict(),
                                   "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                                  "config": config_to_dict(cfg), "history": history})
+                                  "config": config_to_dict(cfg), "history": history,
+                                  "init_from": str(init) if init else None})
     return out_dir
 
 

@@ -141,7 +141,7 @@ class Run:
             self.store.run(f"data/{name}", work)
 
     def samples(self, split: str, labels=None):
-        """``(Frame, Boxes)`` of a split: its ground truth, or ``labels[s][i]``; and the count."""
+        """``(Frame, Boxes)`` of a split: its ground truth, or ``labels[s][i]``."""
         seqs = self.split(split)
 
         def gen():
@@ -149,7 +149,7 @@ class Run:
                 for i in range(len(seq)):
                     f = seq.frame(i)
                     yield f, (f.boxes if labels is None else labels[s][i])
-        return gen(), sum(len(q) for q in seqs)
+        return gen()
 
     def gt(self, split: str) -> list[list]:
         """Ground truth of a split, per sequence, per frame (read once)."""
@@ -167,9 +167,9 @@ class Run:
             cfg = replace(cfg, epochs=self.cfg.source_epochs)
         return replace(cfg, seed=self.cfg.seed)
 
-    def train_stage(self, name: str, samples, n: int, cfg, init_from: Path | None = None) -> Path:
+    def train_stage(self, name: str, samples, cfg, init_from: Path | None = None) -> Path:
         res = self.store.run(name, lambda d: {"model": str(S.train(
-            samples, n, cfg, d / "model", self.cfg.device, init_from, self.progress).relative_to(self.out))})
+            samples, cfg, d / "model", self.cfg.device, init_from, self.progress).relative_to(self.out))})
         return self.out / res["model"]
 
     def import_stage(self, name: str, source: str, head: str) -> Path:
@@ -292,8 +292,8 @@ class Run:
             epochs = (st.epochs_per_cycle if method.epochs_per_cycle is None
                       else method.epochs_per_cycle)
             cfg = S.retrain_config(so_model, epochs, st.lr, self.cfg.seed + cycle)
-            samples, n = self.samples("target_train", labels)
-            return self.train_stage(f"{base}/cycle{cycle}/train", samples, n, cfg, init_from=model)
+            samples = self.samples("target_train", labels)
+            return self.train_stage(f"{base}/cycle{cycle}/train", samples, cfg, init_from=model)
 
         def evaluate(model: Path, cycle: int):
             return self.eval_stage(f"{base}/cycle{cycle}/eval", model)
@@ -320,14 +320,14 @@ class Run:
         src = mean_sizes(b for per in self.gt("source_train") for b in per)
         tgt = mean_sizes(b for per in self.gt("target_train") for b in per)  # target statistics (weak)
         deltas = size_deltas(src, tgt)
-        gen, n = self.samples("source_train")
+        gen = self.samples("source_train")
 
         def normalized():
             for f, _ in gen:
                 g = normalize_frame(f, deltas)
                 yield g, g.boxes
         samples = normalized()
-        model = self.train_stage(f"{head}/sn/train", samples, n, self.train_cfg(head))
+        model = self.train_stage(f"{head}/sn/train", samples, self.train_cfg(head))
         return {"metrics": self.eval_stage(f"{head}/sn/eval", model),
                 "size_deltas": {k: [round(float(x), 3) for x in v] for k, v in deltas.items()}}
 
@@ -336,8 +336,8 @@ class Run:
         if self.cfg.source_model:
             so = self.import_stage(f"{head}/so/train", self.cfg.source_model, head)
         else:
-            samples, n = self.samples("source_train")
-            so = self.train_stage(f"{head}/so/train", samples, n, cfg)
+            samples = self.samples("source_train")
+            so = self.train_stage(f"{head}/so/train", samples, cfg)
         if self.cfg.calibrate and self.cfg.simulation.source_val_sequences:
             self.calibrate_stage(f"{head}/so/calibrate", so)
         methods: dict = {"SO": {"metrics": self.eval_stage(f"{head}/so/eval", so)}}
@@ -348,13 +348,13 @@ class Run:
         for m in self.cfg.methods:
             methods[m.name] = self.self_training(head, m, so)
         if self.cfg.fully_supervised:
-            samples, n = self.samples("target_train")
+            samples = self.samples("target_train")
             if self.cfg.fully_supervised_model:
                 fs = self.import_stage(f"{head}/fs/train", self.cfg.fully_supervised_model, head)
             else:
                 fs_cfg = cfg if self.cfg.fully_supervised_epochs is None else \
                     replace(cfg, epochs=self.cfg.fully_supervised_epochs)
-                fs = self.train_stage(f"{head}/fs/train", samples, n, fs_cfg)
+                fs = self.train_stage(f"{head}/fs/train", samples, fs_cfg)
             methods["FS"] = {"metrics": self.eval_stage(f"{head}/fs/eval", fs)}
             self.log(f"[{head}] FS: Vehicle AP_3D@0.7 {_fmt(methods['FS']['metrics'], 'Vehicle')}")
         if self.cfg.statistical_normalization:
@@ -367,7 +367,7 @@ class Run:
         from ..detection import calibrate_run
 
         def work(d: Path):
-            samples, _ = self.samples("source_val")
+            samples = self.samples("source_val")
             cal = calibrate_run(model, samples, device=self.cfg.device)
             return {"params": {k: list(v) for k, v in cal.params.items()},
                     "counts": {k: list(v) for k, v in cal.counts.items()}}

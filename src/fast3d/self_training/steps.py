@@ -8,8 +8,6 @@ detection, flow and pseudo-labelling packages and write files.
 
 from __future__ import annotations
 
-import inspect
-import math
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -171,50 +169,12 @@ def pseudo_labels(frames: list[Frame], detections: list[Boxes], flows: list[Flow
 
 
 # ----------------------------------------------------------------------------- training
-_INIT_ARGS = ("init_from", "init", "pretrained", "initial_weights")
-
-
-def _seed_checkpoint(init_dir: Path, cfg, num_samples: int, out_dir: Path, device: str) -> None:
-    """Start ``out_dir`` from the weights of ``init_dir`` (fresh optimiser and schedule).
-
-    ``train_detector`` has no "initialise from" argument; it resumes from ``checkpoint.pt`` in its
-    folder. A checkpoint at epoch 0 holding the previous model's weights, and the optimiser and
-    one-cycle schedule exactly as ``train_detector`` builds them, makes it re-train from the
-    current model, as FAST3D's cycles do (Sec. 3.4).
-    """
-    import torch
-
-    from ..detection.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
-    from ..detection.config import config_to_dict
-    from ..detection.model import PillarDetector
-    if (out_dir / CHECKPOINT).is_file():
-        return
-    state = load_checkpoint(init_dir, map_location="cpu")
-    model = PillarDetector(cfg.detector)
-    model.load_state_dict(state["model"])
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps = math.ceil(num_samples / cfg.batch_size)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps,
-                                                pct_start=0.4, div_factor=10.0)
-    save_checkpoint(out_dir, {"epoch": 0, "model": model.state_dict(), "optimizer": opt.state_dict(),
-                              "scheduler": sched.state_dict(), "config": config_to_dict(cfg),
-                              "history": []})
-
-
-def train(samples: Iterator[tuple[Frame, Boxes]], num_samples: int, cfg, out_dir: Path,
+def train(samples: Iterator[tuple[Frame, Boxes]], cfg, out_dir: Path,
           device: str, init_from: Path | None = None, progress: bool = True) -> Path:
     """Train (or re-train from ``init_from``) a built-in detector into ``out_dir``."""
     from ..detection import train_detector
-    params = inspect.signature(train_detector).parameters
-    kw = {}
-    if init_from is not None:
-        name = next((n for n in _INIT_ARGS if n in params), None)
-        if name is not None:
-            kw[name] = init_from
-        else:
-            _seed_checkpoint(Path(init_from), cfg, num_samples, Path(out_dir), device)
     out = Path(train_detector(samples, cfg, out_dir, device=device, resume=True,
-                              progress=progress, **kw))
+                              progress=progress, init_from=init_from))
     if init_from is not None:
         # the re-trained model keeps its source model's score calibration: it was fitted on
         # labelled source frames, and neither target labels nor source data may be used now
