@@ -47,7 +47,8 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     ft = tmp_path / "ft"
     assert main(["train", "--data", str(dataset), "--config", str(cfg), "--out", str(ft),
                  "--init-from", str(run), "--epochs", "1", "--threads", "1"]) == 0
-    assert f"from {run}" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"from {run}" in out and "calibration is not carried over" in out
     assert (ft / "config.yaml").read_text() == (run / "config.yaml").read_text()
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "ft2"),
                  "--init-from", str(run), "--head", "anchor", "--threads", "1"]) == 2

@@ -63,4 +63,11 @@ def run(args: argparse.Namespace) -> int:
     out = train_detector(samples, cfg, args.out, device=args.device, resume=not args.no_resume,
                          init_from=args.init_from)
     print(f"fast3d train: done in {time.perf_counter() - t0:.0f} s; model in {out}")
+    if args.init_from:
+        from pathlib import Path
+
+        from ..detection.calibration import FILE
+        if (Path(args.init_from) / FILE).is_file() and not (Path(out) / FILE).is_file():
+            print(f"fast3d train: {args.init_from}'s score calibration is not carried over; "
+                  f"fit one with fast3d calibrate --model {out} --data <labelled frames>")
     return 0
