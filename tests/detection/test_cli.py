@@ -5,6 +5,9 @@ import yaml
 
 from fast3d.cli.main import main
 from fast3d.data.boxes_io import read_sequence_boxes
+from fast3d.detection import load_config
+from fast3d.detection.checkpoint import load_checkpoint, read_run_config
+from fast3d.detection.train import weights_digest
 
 simulator = pytest.importorskip("fast3d.simulator")
 
@@ -43,13 +46,16 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
-    # fine-tuning: the model's detector is kept, the training settings are the preset's
+    # fine-tuning: the model's (tiny) detector replaces the preset's, the training settings are
+    # the preset's, and the weights start from the model's
     ft = tmp_path / "ft"
-    assert main(["train", "--data", str(dataset), "--config", str(cfg), "--out", str(ft),
+    assert main(["train", "--data", str(dataset), "--config", "quick", "--out", str(ft),
                  "--init-from", str(run), "--epochs", "1", "--threads", "1"]) == 0
     out = capsys.readouterr().out
     assert f"from {run}" in out and "calibration is not carried over" in out
-    assert (ft / "config.yaml").read_text() == (run / "config.yaml").read_text()
+    tuned, base = read_run_config(ft), read_run_config(run)
+    assert tuned.detector == base.detector and tuned.batch_size == load_config("quick").batch_size
+    assert load_checkpoint(ft)["init_digest"] == weights_digest(load_checkpoint(run)["model"])
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "ft2"),
                  "--init-from", str(run), "--head", "anchor", "--threads", "1"]) == 2
     assert "center head" in capsys.readouterr().err

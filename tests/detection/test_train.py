@@ -10,6 +10,7 @@ from dataclasses import replace
 from conftest import tiny_config
 from fast3d.detection import detect_tta, load_detector, train_detector
 from fast3d.detection.checkpoint import load_checkpoint
+from fast3d.detection.train import weights_digest
 from fast3d.detection.model import PillarDetector
 from fast3d.detection.voxelize import crop_points, frame_points
 from fast3d.errors import ConfigError
@@ -215,9 +216,22 @@ def test_init_from_starts_from_the_models_weights(tmp_path, samples):
     # a fresh optimiser and one-cycle schedule: the history holds the new epochs only
     assert len(load_checkpoint(ft)["history"]) == 1
     assert load_checkpoint(ft)["init_from"] == str(base.resolve())
-    # resuming the fine-tuned folder from another model is refused
-    with pytest.raises(ConfigError, match="initialised from"):
+    assert load_checkpoint(ft)["init_digest"] == weights_digest(w0)
+    assert load_checkpoint(fresh)["init_digest"] is None
+    # a resume from the same model continues (here: nothing left to train), also after both
+    # folders moved; one from another model, or from scratch, is refused
+    train_detector(samples, still, ft, progress=False, init_from=base)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    base, ft = base.rename(moved / "base"), ft.rename(moved / "ft")
+    train_detector(samples, still, ft, progress=False, init_from=base)
+    assert load_checkpoint(ft)["epoch"] == 1
+    with pytest.raises(ConfigError, match="fine-tuned from the model then at .*base, not from "):
         train_detector(samples, still, ft, progress=False, init_from=fresh)
+    with pytest.raises(ConfigError, match="not from scratch"):
+        train_detector(samples, still, ft, progress=False)
+    with pytest.raises(ConfigError, match="trained from scratch, not from"):
+        train_detector(samples, still, fresh, progress=False, init_from=base)
     # another architecture cannot start from these weights: the differing field is named
     det = load_detector(base).cfg.detector
     wide = replace(still, detector=replace(det, head_channels=det.head_channels + 8))

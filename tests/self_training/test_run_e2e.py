@@ -93,6 +93,11 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     so_cfg = read_run_config(out / "center/so/train/model")
     st_cfg = read_run_config(out / "center/fast3d/cycle1/train/model")
     assert st_cfg.detector == so_cfg.detector and st_cfg.lr == 3e-4
+    # ... and from its weights (Sec. 3.4: each cycle re-trains the current model)
+    from fast3d.detection.checkpoint import load_checkpoint
+    from fast3d.detection.train import weights_digest
+    so_weights = weights_digest(load_checkpoint(out / "center/so/train/model")["model"])
+    assert load_checkpoint(out / "center/fast3d/cycle1/train/model")["init_digest"] == so_weights
     # a method's own epochs per cycle replace the run's (1 here)
     assert st_cfg.epochs == 1 and read_run_config(out / "center/kalman_tracker/cycle1/train/model").epochs == 2
     assert "Epochs per cycle set per method: Kalman tracker: 2." in text

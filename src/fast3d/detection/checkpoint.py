@@ -9,7 +9,8 @@ file                content
 ``checkpoint.pt``   ``torch.save`` dict: ``schema`` ("fast3d.detector"), ``schema_version`` (1),
                     ``epoch`` (epochs completed), ``model``, ``optimizer``, ``scheduler`` state
                     dicts, ``config`` (the YAML's dict), ``history`` (one dict of mean losses and
-                    frames/s per epoch)
+                    frames/s per epoch), ``init_from`` / ``init_digest`` (the folder and the
+                    weights' short SHA-256 a fine-tuning started from; ``None`` from scratch)
 ``train_log.json``  ``history`` again, as JSON, for people and plots
 ==================  =============================================================================
 

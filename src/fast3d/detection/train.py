@@ -10,6 +10,7 @@ field of view (+-45 deg, Sec. 4.1) before training.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Iterable
@@ -81,11 +82,30 @@ def _batches(n: int, size: int, rng: np.random.Generator) -> list[np.ndarray]:
     return [order[i:i + size] for i in range(0, n, size)]
 
 
+def weights_digest(weights: dict) -> str:
+    """A short SHA-256 of a model's state dict (names and values): which model a fine-tuning
+    started from, wherever its folder lies now."""
+    h = hashlib.sha256()
+    for k in sorted(weights):
+        h.update(k.encode())
+        h.update(weights[k].detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str | None) -> None:
+    """Refuse to resume ``out_dir`` from another start than its checkpoint's (checkpoints
+    written before ``init_digest`` existed resume either way)."""
+    if "init_digest" not in state or state["init_digest"] == digest:
+        return
+    was = (f"fine-tuned from the model then at {state.get('init_from')}"
+           if state["init_digest"] else "trained from scratch")
+    now = f"from {init}" if init is not None else "from scratch"
+    raise ConfigError(f"{out_dir}: its checkpoint was {was}, not {now}; use a new --out folder")
+
+
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
     """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s."""
     from .checkpoint import read_run_config
-    if not (init_from / CHECKPOINT).is_file():
-        raise ConfigError(f"{init_from}: no {CHECKPOINT} to initialise from")
     saved = read_run_config(init_from).detector
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
@@ -112,7 +132,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         init_from: a run folder whose model starts the training (fine-tuning; each FAST3D cycle
             re-trains the current model, Sec. 3.4) with a fresh optimiser and one-cycle schedule;
             its detector config must equal ``cfg.detector``. A resumed run keeps its own weights
-            and must name the same folder.
+            and must start from the same model (compared by :func:`weights_digest`, so the
+            folders may have moved).
     Returns:
         ``out_dir`` (what :func:`~fast3d.detection.infer.load_detector` opens).
     Raises:
@@ -121,6 +142,9 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
     """
     out_dir = Path(out_dir)
     init = None if init_from is None else Path(init_from).resolve()
+    if init is not None and not (init / CHECKPOINT).is_file():
+        raise ConfigError(f"{init_from}: no {CHECKPOINT} to initialise from")
+    digest = None
     dev = resolve_device(device)
     check_config(cfg.detector)
     prepared = [prepare_sample(f, b, cfg.detector) for f, b in train_samples]
@@ -146,12 +170,13 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
-        if state.get("init_from", str(init) if init else None) != (str(init) if init else None):
-            raise ConfigError(f"{out_dir}: its checkpoint was initialised from "
-                              f"{state.get('init_from')}, not {init}; use a new --out folder")
+        digest = None if init is None else weights_digest(_initial_weights(init, cfg, dev))
+        _check_same_start(out_dir, state, init, digest)
         start, history = int(state["epoch"]), list(state["history"])
     elif init is not None:
-        model.load_state_dict(_initial_weights(init, cfg, dev))
+        weights = _initial_weights(init, cfg, dev)
+        model.load_state_dict(weights)
+        digest = weights_digest(weights)
     save_config(cfg, out_dir / "config.yaml")
 
     grid = cfg.detector.grid
@@ -190,7 +215,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         save_checkpoint(out_dir, {"epoch": epoch + 1, "model": model.state_dict(),
                                   "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                                   "config": config_to_dict(cfg), "history": history,
-                                  "init_from": str(init) if init else None})
+                                  "init_from": str(init) if init else None,
+                                  "init_digest": digest})
     return out_dir
 
 
