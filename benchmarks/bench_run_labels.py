@@ -48,8 +48,10 @@ def main() -> None:
     args = ap.parse_args()
     ds = open_dataset(args.run / "data" / "target_train" / "dataset")
     ids = ds.sequence_ids()
-    gt = [f.boxes for sid in ids for f in (ds.sequence(sid).frame(i)
-                                           for i in range(len(ds.sequence(sid))))]
+    gt = []
+    for sid in ids:
+        seq = ds.sequence(sid)
+        gt.extend(seq.frame(i).boxes for i in range(len(seq)))
     print(f"{args.run}, {args.head}, cycle {args.cycle}: {len(ids)} sequences, {len(gt)} frames; "
           "strict IoU, +-60 deg, < 75 m\n")
     print("| method | stage | class | labels | precision | recall | "

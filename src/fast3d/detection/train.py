@@ -24,7 +24,7 @@ from ..errors import ConfigError
 from ..geometry import count_points_in_boxes
 from ..records import Boxes, Frame
 from .augment import FrameGrounds, GTDatabase, augment, ground_function
-from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from .checkpoint import CHECKPOINT, load_checkpoint, read_run_config, save_checkpoint
 from .config import DetectorConfig, TrainConfig, config_to_dict, save_config
 from .model import PillarDetector, check_config
 from .voxelize import crop_boxes, crop_points, frame_points
@@ -105,7 +105,6 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
 
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
     """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s."""
-    from .checkpoint import read_run_config
     saved = read_run_config(init_from).detector
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
