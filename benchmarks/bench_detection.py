@@ -39,21 +39,39 @@ from fast3d.detection.voxelize import in_fov
 from fast3d.evaluation import evaluate_sequences
 from fast3d.geometry import iou_3d
 
-#: sequences, frames, seed. Training sets: many short sequences (48 x 10 frames) rather than few
-#: long ones (8 x 25 until 2026-12-12 13:20): consecutive frames of a sequence are nearly the same
-#: scene, and the held-out sets never share a seed with them.
-SPLITS = {"train": (48, 10, 300), "val": (3, 20, 200)}
+#: (preset, split) -> sequences, frames, seed. Training sets: many short sequences (x 10 frames)
+#: rather than few long ones (8 x 25 until 2026-12-12 13:20): consecutive frames of a sequence
+#: are nearly the same scene, and the held-out sets never share a seed with them. The source
+#: (kitti-like) training set has 96 sequences since session 12 (48 before): twice the source
+#: frames at the same optimiser steps raised kitti-like val AP_3D by about 8 points for vehicles
+#: and pedestrians (benchmarks/results/detection.md, session 11), hence the source models'
+#: half epochs (:data:`SOURCE_EPOCH_FACTOR`). Seed 300's first 48 sequences are the old set.
+SPLITS = {("kitti-like", "train"): (96, 10, 300), ("kitti-like", "val"): (3, 20, 200),
+          ("waymo-like", "train"): (48, 10, 300), ("waymo-like", "val"): (3, 20, 200)}
+#: source-only and SN models train this fraction of the epochs (``--epochs`` or the preset's), FS
+#: all of them: as many optimiser steps as those epochs over 48 x 10 frames
+SOURCE_EPOCH_FACTOR = 0.5
+
+
+def _check_size(path: Path, seqs: int, frames: int, seed: int) -> None:
+    """Refuse a dataset left by an earlier run with another size (it would be scored silently)."""
+    meta = json.loads((path / "dataset.json").read_text())
+    got = (len(meta.get("sequences", [])), meta.get("frames_per_sequence"), meta.get("seed"))
+    if got != (seqs, frames, seed):
+        raise SystemExit(f"{path / 'dataset.json'}: {got[0]} sequences x {got[1]} frames, seed "
+                         f"{got[2]}; this benchmark needs {seqs} x {frames}, seed {seed} "
+                         "(move the folder away or use another --work)")
 
 
 def simulate(work: Path) -> dict[str, Path]:
     from fast3d.simulator import simulate_dataset
     out = {}
-    for preset in ("kitti-like", "waymo-like"):
-        for split, (seqs, frames, seed) in SPLITS.items():
-            path = work / f"{preset}-{split}"
-            if not (path / "dataset.json").is_file():
-                simulate_dataset(preset, path, sequences=seqs, frames=frames, seed=seed)
-            out[f"{preset}-{split}"] = path
+    for (preset, split), (seqs, frames, seed) in SPLITS.items():
+        path = work / f"{preset}-{split}"
+        if not (path / "dataset.json").is_file():
+            simulate_dataset(preset, path, sequences=seqs, frames=frames, seed=seed)
+        _check_size(path, seqs, frames, seed)
+        out[f"{preset}-{split}"] = path
     # held-out labelled source frames the source models' scores are calibrated on (never
     # evaluated on; calibration does not change AP, only what the 0.8 threshold keeps)
     path = work / "kitti-like-calib"
@@ -216,13 +234,15 @@ def main() -> None:
     cfg = load_config(args.preset)
     if args.epochs:
         cfg = replace(cfg, epochs=args.epochs)
-    models = [(f"SO-{h}", data["kitti-like-train"], with_head(cfg, h)) for h in args.heads] \
+    # the source split is larger: its models get fewer epochs for the same optimiser steps
+    src_cfg = replace(cfg, epochs=max(1, round(cfg.epochs * SOURCE_EPOCH_FACTOR)))
+    models = [(f"SO-{h}", data["kitti-like-train"], with_head(src_cfg, h)) for h in args.heads] \
         if "SO" in args.models else []
     if "FS" in args.models and not args.skip_fs:
         models.append(("FS-center", data["waymo-like-train"], with_head(cfg, "center")))
     if "SN" in args.models:
         models.append(("SN-center", (data["kitti-like-train"], data["waymo-like-train"]),
-                       with_head(cfg, "center")))
+                       with_head(src_cfg, "center")))
     for name, split, c in models:
         run = args.work / "runs" / f"{args.preset}-{name}"
         report[name] = {"train": train(split, c, run, args.device), "load": load()}

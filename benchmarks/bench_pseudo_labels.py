@@ -248,7 +248,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--noise-seeds", type=int, default=1, help="detection noise draws per sequence")
     ap.add_argument("--flow", nargs="+", default=["gt"], choices=("gt", "icp"))
-    ap.add_argument("--icp-sequences", type=int, default=2)
+    ap.add_argument("--icp-sequences", type=int, default=None,
+                    help="sequences scored with ICP flow (default: all of --sequences, so that "
+                         "both flows score the same sequences; ICP takes ~1 min per 100 frames)")
     ap.add_argument("--kitti", action="store_true", help="also the real KITTI tracking sample")
     ap.add_argument("--model", help="training run folder of a built-in source detector (its "
                     "detections replace the noisy ground truth)")
@@ -269,7 +271,7 @@ def main() -> None:
     seqs = simulated(args.preset, args.sequences, args.frames, args.seed, args.cache)
     reports = []
     for flow in args.flow:
-        use = seqs if flow == "gt" else seqs[:args.icp_sequences]
+        use = seqs if flow == "gt" or args.icp_sequences is None else seqs[:args.icp_sequences]
         if flow == "icp":
             use = [(fr, icp_flows(fr, f"{args.preset}_{args.frames}_{args.seed}_{i}", args.cache))
                    for i, (fr, _) in enumerate(use)]

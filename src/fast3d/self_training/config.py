@@ -237,9 +237,15 @@ def _quick() -> RunConfig:
 
 
 def _full() -> RunConfig:
-    sim = SimulationConfig(source_train_sequences=12, source_val_sequences=2,
-                           target_train_sequences=12, target_val_sequences=4, frames=40)
-    return RunConfig(preset="full", simulation=sim, detector_preset="full",
+    # the benchmark's splits (benchmarks/bench_detection.py SPLITS): 96 x 10 source frames for 8
+    # epochs (twice the frames at the same optimiser steps raised kitti-like val AP_3D by about 8
+    # points for vehicles and pedestrians against 48 x 10 for 16, benchmarks/results/
+    # detection.md, session 11), FS 16 epochs over the 12 x 40 target training frames
+    sim = SimulationConfig(source_train_sequences=96, source_val_sequences=2,
+                           target_train_sequences=12, target_val_sequences=4, frames=40,
+                           source_frames=10)
+    return RunConfig(preset="full", simulation=sim, detector_preset="full", source_epochs=8,
+                     fully_supervised_epochs=16,
                      detector_heads=("center", "anchor"), self_training=SelfTrainingConfig(),
                      methods=(FAST3D,) + BASELINES + ABLATIONS, statistical_normalization=True)
 
