@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.special import expit
 
 from ..artifacts import atomic_write_json
 from ..errors import DataError
@@ -75,7 +76,7 @@ class ScoreCalibration:
             m = np.asarray(classes) == name
             if m.any():
                 z = a * np.log(s[m] / (1 - s[m])) + b
-                out[m] = 1.0 / (1.0 + np.exp(-z))
+                out[m] = expit(z)  # the logistic function, without overflow for large |z|
         return out
 
     def apply_boxes(self, boxes: Boxes) -> Boxes:
@@ -120,7 +121,7 @@ def _platt(scores: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     w[0] = 1.0
     X = np.stack([x, np.ones_like(x)], 1)
     for _ in range(50):
-        p = 1.0 / (1.0 + np.exp(-(X @ w)))
+        p = expit(X @ w)
         grad = X.T @ (p - y) + 1e-3 * (w - np.array([1.0, 0.0]))
         hess = (X * (p * (1 - p))[:, None]).T @ X + 1e-3 * np.eye(2)
         step = np.linalg.solve(hess, grad)
