@@ -240,8 +240,9 @@ def _full() -> RunConfig:
     # the benchmark's splits (benchmarks/bench_detection.py SPLITS): 96 x 10 source frames for 8
     # epochs (twice the frames at the same optimiser steps raised kitti-like val AP_3D by about 8
     # points for vehicles and pedestrians against 48 x 10 for 16, benchmarks/results/
-    # detection.md, session 11), FS 16 epochs over the 12 x 40 target training frames
-    sim = SimulationConfig(source_train_sequences=96, source_val_sequences=2,
+    # detection.md, session 11), FS 16 epochs over the 12 x 40 target training frames; 4 x 10
+    # labelled source frames for the calibration, as the benchmark's kitti-like-calib
+    sim = SimulationConfig(source_train_sequences=96, source_val_sequences=4,
                            target_train_sequences=12, target_val_sequences=4, frames=40,
                            source_frames=10)
     return RunConfig(preset="full", simulation=sim, detector_preset="full", source_epochs=8,
