@@ -46,7 +46,11 @@ from fast3d.geometry import iou_3d
 #: frames at the same optimiser steps raised kitti-like val AP_3D by about 8 points for vehicles
 #: and pedestrians (benchmarks/results/detection.md, session 11), hence the source models'
 #: half epochs (:data:`SOURCE_EPOCH_FACTOR`). Seed 300's first 48 sequences are the old set.
+#: ``kitti-like calib``: held-out labelled source frames the source models' scores are
+#: calibrated on (never evaluated on; calibration does not change which boxes exist, only what
+#: the 0.8 threshold keeps).
 SPLITS = {("kitti-like", "train"): (96, 10, 300), ("kitti-like", "val"): (3, 20, 200),
+          ("kitti-like", "calib"): (4, 10, 250),
           ("waymo-like", "train"): (48, 10, 300), ("waymo-like", "val"): (3, 20, 200)}
 #: source-only and SN models train this fraction of the epochs (``--epochs`` or the preset's), FS
 #: all of them: as many optimiser steps as those epochs over 48 x 10 frames
@@ -60,7 +64,7 @@ def _check_size(path: Path, seqs: int, frames: int, seed: int) -> None:
     if got != (seqs, frames, seed):
         raise SystemExit(f"{path / 'dataset.json'}: {got[0]} sequences x {got[1]} frames, seed "
                          f"{got[2]}; this benchmark needs {seqs} x {frames}, seed {seed} "
-                         "(move the folder away or use another --work)")
+                         "(use another --work: its runs/ were trained on that data)")
 
 
 def simulate(work: Path) -> dict[str, Path]:
@@ -72,12 +76,6 @@ def simulate(work: Path) -> dict[str, Path]:
             simulate_dataset(preset, path, sequences=seqs, frames=frames, seed=seed)
         _check_size(path, seqs, frames, seed)
         out[f"{preset}-{split}"] = path
-    # held-out labelled source frames the source models' scores are calibrated on (never
-    # evaluated on; calibration does not change AP, only what the 0.8 threshold keeps)
-    path = work / "kitti-like-calib"
-    if not (path / "dataset.json").is_file():
-        simulate_dataset("kitti-like", path, sequences=4, frames=10, seed=250)
-    out["kitti-like-calib"] = path
     return out
 
 

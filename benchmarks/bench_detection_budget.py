@@ -1,8 +1,9 @@
 """Detector accuracy per training budget (issue 6: which config is a good `quick` preset).
 
 Trains one config (a preset name or a partial YAML over ``quick``) for ``--epochs`` on the
-detection benchmark's kitti-like training set (``bench_detection.SPLITS``: 96 x 10 frames, simulated
-into ``--work`` when absent) and scores it like ``bench_detection.py``: kitti-like val (in domain)
+detection benchmark's kitti-like training set (``bench_detection.SPLITS``: 96 x 10 frames since
+session 12, 48 x 10 before, so one epoch is now twice the steps of the earlier budget rows in
+``results/detection.md``; simulated into ``--work`` when absent) and scores it like ``bench_detection.py``: kitti-like val (in domain)
 and waymo-like val (source only), AP_3D strict / loose and AP_BEV loose, Waymo LEVEL_1, front view
 +-45 deg. Prints one JSON line with the training time and frames/s, and appends it to
 ``--results``.

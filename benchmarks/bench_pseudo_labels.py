@@ -271,7 +271,7 @@ def main() -> None:
     seqs = simulated(args.preset, args.sequences, args.frames, args.seed, args.cache)
     reports = []
     for flow in args.flow:
-        use = seqs if flow == "gt" or args.icp_sequences is None else seqs[:args.icp_sequences]
+        use = seqs if flow == "gt" else seqs[:args.icp_sequences]  # None: all
         if flow == "icp":
             use = [(fr, icp_flows(fr, f"{args.preset}_{args.frames}_{args.seed}_{i}", args.cache))
                    for i, (fr, _) in enumerate(use)]

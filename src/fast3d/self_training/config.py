@@ -155,7 +155,8 @@ class RunConfig:
     detector_heads: tuple[str, ...] = ("center",)
     """built-in detectors run (``center``: CenterPoint-style, ``anchor``: PointPillars-style)"""
     source_epochs: int | None = None
-    """epochs of source (and FS) training (count); ``None``: the detection preset's"""
+    """epochs of source-only and SN training, and of FS training unless
+    ``fully_supervised_epochs`` is set (count); ``None``: the detection preset's"""
     fully_supervised_epochs: int | None = None
     """epochs of FS training (count); ``None``: ``source_epochs``. The target training split is
     usually smaller than the source one, so the same epochs would give the upper bound fewer
