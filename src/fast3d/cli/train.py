@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
+from pathlib import Path
 
 from .torch_args import add_torch_arguments, apply_threads
-from dataclasses import replace
 
 HELP = "train a built-in 3-D detector (center or anchor head) on a dataset's labels or pseudo-labels"
 
@@ -38,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import ConfigError
     from ..detection import DatasetSamples, load_config, train_detector, with_head
+    from ..detection.calibration import FILE as CALIBRATION
     from ..detection.checkpoint import read_run_config
 
     cfg = load_config(args.config)
@@ -63,11 +65,8 @@ def run(args: argparse.Namespace) -> int:
     out = train_detector(samples, cfg, args.out, device=args.device, resume=not args.no_resume,
                          init_from=args.init_from)
     print(f"fast3d train: done in {time.perf_counter() - t0:.0f} s; model in {out}")
-    if args.init_from:
-        from pathlib import Path
-
-        from ..detection.calibration import FILE
-        if (Path(args.init_from) / FILE).is_file() and not (Path(out) / FILE).is_file():
-            print(f"fast3d train: {args.init_from}'s score calibration is not carried over; "
-                  f"fit one with fast3d calibrate --model {out} --data <labelled frames>")
+    if args.init_from and (Path(args.init_from) / CALIBRATION).is_file() \
+            and not (Path(out) / CALIBRATION).is_file():
+        print(f"fast3d train: {args.init_from}'s score calibration is not carried over; "
+              f"fit one with fast3d calibrate --model {out} --data <labelled frames>")
     return 0
