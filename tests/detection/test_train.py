@@ -239,3 +239,47 @@ def test_init_from_starts_from_the_models_weights(tmp_path, samples):
         train_detector(samples, wide, tmp_path / "wide", progress=False, init_from=base)
     with pytest.raises(ConfigError, match="no checkpoint.pt"):
         train_detector(samples, still, tmp_path / "x", progress=False, init_from=tmp_path / "nope")
+
+
+def test_fine_tuning_resolves_the_size_prior_from_its_own_labels(tmp_path, samples):
+    cfg = tiny_config("center", epochs=1)
+    base = train_detector(samples, cfg, tmp_path / "base", progress=False)
+    w0 = load_checkpoint(base)["model"]
+    # labels a quarter larger and a fine-tuning that leaves anchor_sizes unresolved: it starts
+    # from the base weights (the prior is no weight) and resolves the prior from its own labels
+    big = [(f, replace(b, boxes=b.boxes * np.array([1, 1, 1, 1.25, 1.25, 1.25, 1])))
+           for f, b in samples]
+    still = replace(cfg, lr=1e-12, seed=5)
+    assert still.detector.anchor_sizes is None
+    ft = train_detector(big, still, tmp_path / "ft", progress=False, init_from=base)
+    s0 = np.array(load_detector(base).cfg.detector.anchor_sizes)
+    np.testing.assert_allclose(load_detector(ft).cfg.detector.anchor_sizes, 1.25 * s0, rtol=2e-3)
+    w1 = load_checkpoint(ft)["model"]
+    conv = next(k for k in w0 if k.endswith("weight") and w0[k].ndim == 4)
+    assert torch.allclose(w1[conv], w0[conv], atol=1e-6)
+    # a prior given explicitly is kept as given
+    given = tuple(tuple(float(v) for v in s) for s in s0)
+    fixed = replace(still, detector=replace(still.detector, anchor_sizes=given))
+    kept = train_detector(big, fixed, tmp_path / "kept", progress=False, init_from=base)
+    assert load_detector(kept).cfg.detector.anchor_sizes == given
+
+
+@pytest.mark.parametrize("head", ["center", "anchor"])
+def test_the_same_weights_decode_sizes_relative_to_the_prior(samples, head):
+    from fast3d.detection.train import resolve_anchors
+    det = resolve_anchors(tiny_config(head).detector, [b for _, b in samples])
+    det = replace(det, score_threshold=0.0)  # untrained: every candidate decoded
+    big = replace(det, anchor_sizes=tuple(tuple(1.25 * v for v in s) for s in det.anchor_sizes))
+    a = PillarDetector(det).eval()
+    b = PillarDetector(big).eval()
+    b.load_state_dict(a.state_dict())
+    cloud = crop_points(frame_points(samples[0][0], det.grid), det.grid, None)
+    with torch.no_grad():
+        out = a([cloud])
+        (da, sa, ca), = a.head.decode(out)
+        (db, sb, cb), = b.head.decode(b([cloud]))
+    assert len(da) > 0
+    torch.testing.assert_close(sb, sa)
+    torch.testing.assert_close(db[:, 3:6], 1.25 * da[:, 3:6], rtol=1e-5, atol=1e-5)
+    if head == "center":  # (the anchor head's offsets are in units of the anchor diagonal)
+        torch.testing.assert_close(db[:, :2], da[:, :2])

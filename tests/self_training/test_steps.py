@@ -3,7 +3,7 @@ import pytest
 
 from fast3d.self_training.artifacts import read_box_folder, write_box_folder
 from fast3d.self_training.config import FAST3D, MethodConfig
-from fast3d.self_training.steps import final_stage, pseudo_labels
+from fast3d.self_training.steps import final_stage, pseudo_labels, retrain_config
 
 synthetic = pytest.importorskip("fast3d.pseudo_labeling.synthetic")
 
@@ -76,3 +76,20 @@ def test_flow_split_writes_a_flow_folder_that_resumes(tmp_path):
         def estimate(self, a, b):
             raise AssertionError("a finished frame was estimated again")
     flow_split(Fails(), [seq], tmp_path / "flows", progress=False)
+
+
+def test_retrain_config_keeps_the_detector_or_clears_only_its_size_prior(tmp_path):
+    from dataclasses import replace
+
+    from fast3d.detection import PRESETS
+    from fast3d.detection.config import save_config
+    sizes = ((3.9, 1.6, 1.5), (0.8, 0.7, 1.8), (1.8, 0.6, 1.8))
+    src = replace(PRESETS["quick"], detector=replace(PRESETS["quick"].detector, anchor_sizes=sizes,
+                                                     anchor_z=(-1.0, -0.7, -0.9)))
+    save_config(src, tmp_path / "config.yaml")
+    kept = retrain_config(tmp_path, 4, 3e-4, 7)
+    assert (kept.epochs, kept.lr, kept.seed) == (4, 3e-4, 7)
+    assert kept.detector == src.detector
+    refit = retrain_config(tmp_path, 4, 3e-4, 7, refit_size_prior=True)
+    assert refit.detector.anchor_sizes is None
+    assert replace(refit.detector, anchor_sizes=sizes) == src.detector

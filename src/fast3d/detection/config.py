@@ -102,8 +102,9 @@ class DetectorConfig:
     anchor_sizes: tuple[tuple[float, float, float], ...] | None = None
     """per-class anchor ``(l, w, h)``, m; ``None``: the source labels' mean sizes, filled in at
     training (the anchor design whose size bias test-time scaling overcomes, Sec. 3.1). The
-    center head's :attr:`size_prior` uses the same means; re-training keeps them, so a re-trained
-    model decodes its sizes against the same prior as the weights it starts from."""
+    center head's :attr:`size_prior` uses the same means. No weight depends on them: a
+    fine-tuning that leaves them ``None`` takes its own labels' means, which is what self-training
+    does with its pseudo-labels (``SelfTrainingConfig.refit_size_prior``)."""
     anchor_z: tuple[float, ...] | None = None
     """per-class anchor centre height, m; ``None``: the source labels' mean."""
     anchor_ground: bool = False

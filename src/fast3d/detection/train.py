@@ -104,8 +104,10 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
 
 
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
-    """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s."""
-    saved = read_run_config(init_from).detector
+    """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s but
+    for ``anchor_sizes``: the per-class mean sizes are a statistic of the training labels, not a
+    weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels."""
+    saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
         theirs = config_to_dict(replace(cfg, detector=saved))["detector"]
@@ -130,7 +132,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         progress: show a tqdm bar with loss and frames per second.
         init_from: a run folder whose model starts the training (fine-tuning; each FAST3D cycle
             re-trains the current model, Sec. 3.4) with a fresh optimiser and one-cycle schedule;
-            its detector config must equal ``cfg.detector``. A resumed run keeps its own weights
+            its detector config must equal ``cfg.detector`` except for ``anchor_sizes`` (left
+            ``None``, they are the new labels' class means). A resumed run keeps its own weights
             and must start from the same model (compared by :func:`weights_digest`, so the
             folders may have moved).
     Returns:

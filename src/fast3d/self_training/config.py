@@ -79,6 +79,19 @@ class SelfTrainingConfig:
     11.6 -> 22.5 % (loose), at the same precision, against the inherited source calibration; for
     naive self-training, whose labels miss more objects, Vehicle recall falls (52.5 -> 39.3 %)
     and Pedestrian rises (17.3 -> 43.0 %). ``False``: keep the source model's calibration."""
+    refit_size_prior: bool = True
+    """re-train with the detector's per-class size prior (``DetectorConfig.anchor_sizes``: the
+    center head's size reference, the anchor head's anchor sizes) refitted to the class means of
+    the pseudo-labels it trains on, instead of keeping the source labels' means (not in the paper;
+    label-free, and what training on any new label set does; the weights still start from the
+    current model). Adam moves a weight by about the learning rate per step, so 4 epochs at 3e-4
+    over a few hundred frames cannot shift a log-size output by the source-to-target ratio
+    (kitti-like vehicles 3.87 x 1.63 x 1.52 m, waymo-like 4.73 x 2.08 x 1.76 m): FAST3D's
+    cycle-1 model stayed 0.16 m narrower than the target vehicles while its labels were 0.07 m
+    narrower. Measured (benchmarks/results/run.md, session 13: session 12's cycle-1 labels, the
+    same seed and schedule, AP_3D on the two held-out target sets): Vehicle @0.7 28.8 -> 31.0 and
+    36.6 -> 40.9, Pedestrian @0.5 51.2 -> 51.5 and 40.6 -> 41.1, Cyclist @0.5 84.6 -> 85.4.
+    ``False``: the source model's prior in every cycle (what runs before session 13 did)."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;
     naive self-training always uses ``thresholded``)"""

@@ -186,8 +186,14 @@ def train(samples: Iterator[tuple[Frame, Boxes]], cfg, out_dir: Path,
     return out
 
 
-def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int):
+def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
+                   refit_size_prior: bool = False):
     """The source model's resolved config with the self-training schedule (Sec. 4.1): the
-    detector itself (anchors included) is left exactly as it was."""
+    detector itself is left exactly as it was; with ``refit_size_prior`` its per-class size prior
+    is cleared, so that the training resolves it from the pseudo-labels' class means
+    (:attr:`~fast3d.self_training.config.SelfTrainingConfig.refit_size_prior`)."""
     from ..detection.checkpoint import read_run_config
-    return replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed)
+    cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed)
+    if refit_size_prior:
+        cfg = replace(cfg, detector=replace(cfg.detector, anchor_sizes=None))
+    return cfg
