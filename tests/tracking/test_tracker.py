@@ -8,7 +8,7 @@ from fast3d.geometry import transform_boxes
 from fast3d.pseudo_labeling.synthetic import detections_from_gt, line_scene
 from fast3d.records import Boxes, Flow
 from fast3d.tracking import TrackerConfig, gate_velocity, track_sequence, weighted_update
-from fast3d.tracking.motion import in_fov, mean_flow
+from fast3d.tracking.motion import confirm_velocity, in_fov, mean_flow
 
 
 def _world(frames, dets):
@@ -51,6 +51,50 @@ def test_velocity_gate():
     np.testing.assert_allclose(v[2], prev[2])
     v, acc = gate_velocity(new, np.zeros(5, bool), prev, has_prev, 1.5, 30.0, 0.8)
     assert not acc.any() and np.allclose(v[4], 0) and np.allclose(v[:4], prev[:4])
+
+
+def test_confirm_velocity_takes_a_change_seen_twice():
+    cur = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0]])
+    new = np.array([[8.0, 0, 0], [8.0, 0, 0], [8.0, 0, 0], [5.5, 0, 0]])
+    has = np.ones(4, bool)
+    _, acc = gate_velocity(new, has, cur, has, 1.5, 30.0, 0.8)
+    assert acc.tolist() == [False, False, False, True]
+    pending = np.array([[7.5, 0, 0], [3.0, 0, 0], [0.0, 0, 0], [9.0, 0, 0]])
+    has_pending = np.array([True, True, False, True])
+    take, pend, has_pend = confirm_velocity(new, has, acc, pending, has_pending, 1.5, 30.0, 0.8)
+    # 8 agrees with the 7.5 rejected before: taken; 8 against 3, or with nothing pending: kept
+    # as the next pending estimate; an accepted estimate clears its pending one
+    assert take.tolist() == [True, False, False, False]
+    assert has_pend.tolist() == [False, True, True, False]
+    np.testing.assert_allclose(pend[1:3], new[1:3])
+    np.testing.assert_allclose(pend[[0, 3]], 0.0)
+    # no estimate this frame: nothing taken, nothing pending
+    take, _, has_pend = confirm_velocity(new, np.zeros(4, bool), acc & False, pending, has_pending,
+                                         1.5, 30.0, 0.8)
+    assert not take.any() and not has_pend.any()
+
+
+def test_a_wrong_first_flow_does_not_lock_the_track():
+    # the flow misses the object in its first frame (zero), then is exact; detections only in
+    # the first two frames. The paper's gate keeps the zero velocity for ever (every later
+    # 8 m/s estimate changes it by more than 1.5 m/s) and the box stays behind; with the
+    # confirmation the track moves again from the third frame on
+    frames, flows = line_scene(15, velocity=(8.0, 0.0), ego_speed=3.0)
+    flows[0] = Flow(np.zeros_like(flows[0].flow), dt=flows[0].dt, is_ground=flows[0].is_ground,
+                    frame_id=flows[0].frame_id)
+    keep = np.zeros(15, bool)
+    keep[:2] = True
+    dets = _world(frames, detections_from_gt(frames, keep))
+    gt = np.array([transform_boxes(f.boxes.boxes, f.pose)[0] for f in frames])
+    paper = track_sequence(frames, dets, flows, TrackerConfig(confirm_motion_change=False))
+    assert np.allclose(paper.velocity[2:], 0.0)
+    ts = track_sequence(frames, dets, flows)
+    np.testing.assert_allclose(ts.velocity[3:, 0], 8.0, atol=1e-3)
+    # behind by half the first frame's 0.8 m (the detection's average), plus the one frame
+    # whose estimate waited for its confirmation; from then on the box follows
+    lag = gt[:len(ts), 0] - ts.boxes[:, 0]
+    np.testing.assert_allclose(lag[2:], 1.2, atol=1e-3)
+    assert gt[len(paper) - 1, 0] - paper.boxes[-1, 0] > 5.0
 
 
 def test_mean_flow_and_fov():

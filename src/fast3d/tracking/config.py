@@ -41,6 +41,17 @@ class TrackerConfig:
     outlier and the previous estimate is kept (Sec. 3.2). Only tested when both the old and the
     new speed exceed :attr:`moving_speed`, since the direction of a near-zero vector is noise."""
 
+    confirm_motion_change: bool = True
+    """Not in the paper. A velocity estimate the outlier gate rejected is taken when the next
+    frame's estimate agrees with it (passes the same gate against it): two consecutive agreeing
+    estimates are a change of motion, not an outlier (:func:`~fast3d.tracking.motion.
+    confirm_velocity`). The paper's gate compares with the track's current velocity only, so a
+    track whose first estimate is wrong, usually zero where the flow estimator missed the object
+    in its first frame, rejects every later one and never moves. Measured (session 13, ICP flow,
+    the 12 x 40 waymo-like frames of the benchmark run, benchmarks/results/pseudo_labels.md):
+    28 % of the tracked boxes on moving vehicles had less than half the true speed, 71 % of them
+    where the flow of the object's own points was right; their boxes lagged 0.74 m along the
+    heading. ``False``: the paper's gate alone."""
     moving_speed: float = 0.8
     """m/s. Tracks faster than this are *moving*: they end when no points remain in their box;
     slower (static) tracks live while inside the field of view (Sec. 3.2)."""

@@ -3,7 +3,8 @@
 - :func:`points_in_world_boxes`: the points of a frame inside many world-frame boxes at once
   (the boxes are moved into the sensor frame, which is cheaper than moving the points).
 - :func:`mean_flow`: a box's mean flow, the average flow vector of the points inside it.
-- :func:`gate_velocity`: the flow outlier gate (velocity and direction change limits).
+- :func:`gate_velocity`: the flow outlier gate (velocity and direction change limits);
+- :func:`confirm_velocity`: two consecutive agreeing estimates pass it (a change of motion).
 - :func:`in_fov`: whether box centres are inside the pseudo-labelling field of view.
 """
 
@@ -252,6 +253,34 @@ def gate_velocity(new: np.ndarray, has_new: np.ndarray, prev: np.ndarray, has_pr
     accepted = has_new & (~has_prev | ~(turn_bad | speed_bad))
     out = np.where(accepted[:, None], new, np.where(has_prev[:, None], prev, 0.0))
     return out, accepted
+
+
+def confirm_velocity(new: np.ndarray, has_new: np.ndarray, accepted: np.ndarray,
+                     pending: np.ndarray, has_pending: np.ndarray, max_change: float,
+                     max_direction_deg: float, moving_speed: float):
+    """Two consecutive estimates that agree are a change of motion, not an outlier (not in the
+    paper; :attr:`~fast3d.tracking.config.TrackerConfig.confirm_motion_change`).
+
+    :func:`gate_velocity` compares a new estimate with the track's current velocity only, so a
+    track whose first estimate was wrong (typically zero: the flow estimator missed the object
+    in its first frame) rejects every correct estimate after it and never moves. Here an estimate
+    the gate rejected is taken when it passes the same gate against the estimate rejected in the
+    frame before (``pending``); otherwise it becomes the new ``pending``.
+
+    Args:
+        new, has_new: this frame's estimates ``(B, 3)`` m/s and where there is one.
+        accepted: where :func:`gate_velocity` took ``new``.
+        pending, has_pending: the previous frame's rejected estimates.
+    Returns:
+        ``take (B,)`` (rejected, but confirmed: use ``new``), and the next ``pending`` /
+        ``has_pending``: this frame's rejected and unconfirmed estimates.
+    """
+    rejected = has_new & ~accepted
+    _, agrees = gate_velocity(new, rejected, pending, has_pending, max_change, max_direction_deg,
+                              moving_speed)
+    take = rejected & has_pending & agrees
+    left = rejected & ~take
+    return take, np.where(left[:, None], new, 0.0), left
 
 
 def in_fov(boxes_sensor: np.ndarray, fov_deg: float | None, max_range: float | None = None):

@@ -4,7 +4,8 @@ For each frame ``n`` (all in the world frame):
 
 1. every active track's *mean flow* is the average flow of the points of frame ``n-1`` inside its
    box; the flow outlier gate keeps the previous estimate when the velocity changes by more than
-   1.5 m/s or its direction by more than 30 deg;
+   1.5 m/s or its direction by more than 30 deg (unless the next frame's estimate confirms the
+   change, :attr:`TrackerConfig.confirm_motion_change`; not in the paper);
 2. predicted centre = previous centre + mean flow (size and heading are kept);
 3. detections are assigned to predictions by the Hungarian algorithm on IoU (> 0);
 4. assigned pairs: ``x = (c_t * x_pred + c_d * b) / (c_t + c_d)``, ``c_t <- (c_t^2 + c_d^2) /
@@ -28,8 +29,8 @@ from ..errors import Fast3DError
 from ..geometry import iou_3d, iou_bev, wrap_yaw, yaw_difference
 from ..records import Boxes, Flow, Frame
 from .config import TrackerConfig
-from .motion import (count_object_points, frame_dt, gate_velocity, in_fov, mean_flow,
-                     points_in_world_boxes, upper_mask)
+from .motion import (confirm_velocity, count_object_points, frame_dt, gate_velocity, in_fov,
+                     mean_flow, points_in_world_boxes, upper_mask)
 from .threads import single_threaded
 from .trackset import TrackSet
 
@@ -105,6 +106,8 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
     conf = np.zeros(0)
     vel = np.zeros((0, 3))
     has_vel = np.zeros(0, bool)
+    pend = np.zeros((0, 3))  # rejected velocity estimates awaiting confirmation
+    has_pend = np.zeros(0, bool)
     csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, bool))
     for i in range(n):
         frame, det = frames[i], detections_world[i]
@@ -113,8 +116,14 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
             f = flows[i - 1] if i - 1 < len(flows) else None
             disp, has = mean_flow(f, len(frames[i - 1].points), csr[0], csr[1], csr[2],
                                   cfg.ignore_ground_flow)
-            vel, _ = gate_velocity(disp / dt, has, vel, has_vel, cfg.max_velocity_change,
-                                   cfg.max_flow_direction_change_deg, cfg.moving_speed)
+            new_vel = disp / dt
+            vel, took = gate_velocity(new_vel, has, vel, has_vel, cfg.max_velocity_change,
+                                      cfg.max_flow_direction_change_deg, cfg.moving_speed)
+            if cfg.confirm_motion_change:
+                take, pend, has_pend = confirm_velocity(
+                    new_vel, has, took, pend, has_pend, cfg.max_velocity_change,
+                    cfg.max_flow_direction_change_deg, cfg.moving_speed)
+                vel[take] = new_vel[take]
             has_vel = has_vel | has
             boxes = boxes.copy()
             boxes[:, :3] += vel * dt
@@ -138,6 +147,8 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
         conf = np.concatenate([conf, det.scores[free].astype(np.float64)])
         vel = np.concatenate([vel, np.zeros((k_new, 3))])
         has_vel = np.concatenate([has_vel, np.zeros(k_new, bool)])
+        pend = np.concatenate([pend, np.zeros((k_new, 3))])
+        has_pend = np.concatenate([has_pend, np.zeros(k_new, bool)])
         assigned = np.concatenate([assigned, free])
         k = ids.size
         # one points-in-boxes call: track boxes, then the detection boxes
@@ -161,6 +172,7 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
                      dbox[a], dnp[a], vel[a], obj[a]))
         # keep survivors and their points for the next frame's mean flow
         ids, cls, boxes, conf, vel, has_vel = ids[a], cls[a], boxes[a], conf[a], vel[a], has_vel[a]
+        pend, has_pend = pend[a], has_pend[a]
         box_of = np.repeat(np.arange(k), counts[:k])
         sel = alive[box_of]
         sub_ptr = np.concatenate([[0], np.cumsum(counts[a])])
