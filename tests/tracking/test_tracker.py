@@ -53,24 +53,26 @@ def test_velocity_gate():
     assert not acc.any() and np.allclose(v[4], 0) and np.allclose(v[:4], prev[:4])
 
 
-def test_confirm_velocity_takes_a_change_seen_twice():
-    cur = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0]])
-    new = np.array([[8.0, 0, 0], [8.0, 0, 0], [8.0, 0, 0], [5.5, 0, 0]])
-    has = np.ones(4, bool)
+def test_confirm_velocity_starts_a_standing_track_seen_moving_twice():
+    cur = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, 0], [5.0, 0, 0], [5.0, 0, 0]])
+    new = np.array([[8.0, 0, 0], [8.0, 0, 0], [8.0, 0, 0], [5.5, 0, 0], [8.0, 0, 0]])
+    has = np.ones(5, bool)
     _, acc = gate_velocity(new, has, cur, has, 1.5, 30.0, 0.8)
-    assert acc.tolist() == [False, False, False, True]
-    pending = np.array([[7.5, 0, 0], [3.0, 0, 0], [0.0, 0, 0], [9.0, 0, 0]])
-    has_pending = np.array([True, True, False, True])
-    take, pend, has_pend = confirm_velocity(new, has, acc, pending, has_pending, 1.5, 30.0, 0.8)
-    # 8 agrees with the 7.5 rejected before: taken; 8 against 3, or with nothing pending: kept
-    # as the next pending estimate; an accepted estimate clears its pending one
-    assert take.tolist() == [True, False, False, False]
-    assert has_pend.tolist() == [False, True, True, False]
-    np.testing.assert_allclose(pend[1:3], new[1:3])
+    assert acc.tolist() == [False, False, False, True, False]
+    pending = np.array([[7.5, 0, 0], [3.0, 0, 0], [0.0, 0, 0], [9.0, 0, 0], [8.2, 0, 0]])
+    has_pending = np.array([True, True, False, True, True])
+    take, pend, has_pend = confirm_velocity(new, has, acc, cur, pending, has_pending,
+                                            1.5, 30.0, 0.8)
+    # standing, 8 agrees with the 7.5 rejected before: taken. 8 against 3, or with nothing
+    # pending: the next pending estimate. An accepted estimate clears its pending one. A moving
+    # track keeps the paper's gate (8 twice against 5 m/s: still rejected)
+    assert take.tolist() == [True, False, False, False, False]
+    assert has_pend.tolist() == [False, True, True, False, True]
+    np.testing.assert_allclose(pend[[1, 2, 4]], new[[1, 2, 4]])
     np.testing.assert_allclose(pend[[0, 3]], 0.0)
     # no estimate this frame: nothing taken, nothing pending
-    take, _, has_pend = confirm_velocity(new, np.zeros(4, bool), acc & False, pending, has_pending,
-                                         1.5, 30.0, 0.8)
+    take, _, has_pend = confirm_velocity(new, np.zeros(5, bool), acc & False, cur, pending,
+                                         has_pending, 1.5, 30.0, 0.8)
     assert not take.any() and not has_pend.any()
 
 

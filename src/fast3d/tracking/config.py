@@ -42,16 +42,19 @@ class TrackerConfig:
     new speed exceed :attr:`moving_speed`, since the direction of a near-zero vector is noise."""
 
     confirm_motion_change: bool = True
-    """Not in the paper. A velocity estimate the outlier gate rejected is taken when the next
-    frame's estimate agrees with it (passes the same gate against it): two consecutive agreeing
-    estimates are a change of motion, not an outlier (:func:`~fast3d.tracking.motion.
-    confirm_velocity`). The paper's gate compares with the track's current velocity only, so a
-    track whose first estimate is wrong, usually zero where the flow estimator missed the object
-    in its first frame, rejects every later one and never moves. Measured (session 13, ICP flow,
-    the 12 x 40 waymo-like frames of the benchmark run, benchmarks/results/pseudo_labels.md):
-    28 % of the tracked boxes on moving vehicles had less than half the true speed, 71 % of them
-    where the flow of the object's own points was right; their boxes lagged 0.74 m along the
-    heading. ``False``: the paper's gate alone."""
+    """Not in the paper. A standing track (at most :attr:`moving_speed`) whose velocity estimate
+    the outlier gate rejected takes it when the next frame's estimate agrees with it (passes the
+    same gate against it): two consecutive agreeing estimates are motion, not an outlier
+    (:func:`~fast3d.tracking.motion.confirm_velocity`). The paper's gate compares with the
+    track's current velocity only, so a track whose first estimate is zero, where the flow
+    estimator missed the object in its first frame, rejects every later one and never moves.
+    Measured (session 13, ICP flow, benchmarks/results/pseudo_labels.md): on the 12 x 40
+    waymo-like frames of the benchmark run 28 % of the tracked boxes on moving vehicles had less
+    than half the true speed, 71 % of them where the flow of the object's own points was right,
+    and lagged 0.74 m along the heading (median); final Vehicle labels at IoU 0.7 75.3 -> 78.5 %
+    precision, 62.9 -> 66.3 % recall, pedestrians and cyclists unchanged. Confirming changes of
+    moving tracks too lost 1.3 points of pedestrian recall on the issue-8 benchmark.
+    ``False``: the paper's gate alone."""
     moving_speed: float = 0.8
     """m/s. Tracks faster than this are *moving*: they end when no points remain in their box;
     slower (static) tracks live while inside the field of view (Sec. 3.2)."""

@@ -4,7 +4,7 @@
   (the boxes are moved into the sensor frame, which is cheaper than moving the points).
 - :func:`mean_flow`: a box's mean flow, the average flow vector of the points inside it.
 - :func:`gate_velocity`: the flow outlier gate (velocity and direction change limits);
-- :func:`confirm_velocity`: two consecutive agreeing estimates pass it (a change of motion).
+- :func:`confirm_velocity`: a standing track takes two consecutive agreeing moving estimates.
 - :func:`in_fov`: whether box centres are inside the pseudo-labelling field of view.
 """
 
@@ -256,20 +256,22 @@ def gate_velocity(new: np.ndarray, has_new: np.ndarray, prev: np.ndarray, has_pr
 
 
 def confirm_velocity(new: np.ndarray, has_new: np.ndarray, accepted: np.ndarray,
-                     pending: np.ndarray, has_pending: np.ndarray, max_change: float,
-                     max_direction_deg: float, moving_speed: float):
-    """Two consecutive estimates that agree are a change of motion, not an outlier (not in the
-    paper; :attr:`~fast3d.tracking.config.TrackerConfig.confirm_motion_change`).
+                     current: np.ndarray, pending: np.ndarray, has_pending: np.ndarray,
+                     max_change: float, max_direction_deg: float, moving_speed: float):
+    """A standing track starts moving when two consecutive estimates agree that it moves (not in
+    the paper; :attr:`~fast3d.tracking.config.TrackerConfig.confirm_motion_change`).
 
     :func:`gate_velocity` compares a new estimate with the track's current velocity only, so a
-    track whose first estimate was wrong (typically zero: the flow estimator missed the object
-    in its first frame) rejects every correct estimate after it and never moves. Here an estimate
-    the gate rejected is taken when it passes the same gate against the estimate rejected in the
-    frame before (``pending``); otherwise it becomes the new ``pending``.
+    track whose first estimate was zero (the flow estimator missed the object in its first
+    frame) rejects every correct estimate after it and never moves. Here an estimate the gate
+    rejected for a track at most ``moving_speed`` fast is taken when it passes the same gate
+    against the estimate rejected in the frame before (``pending``); otherwise it becomes the
+    new ``pending``. Moving tracks keep the paper's gate as it is.
 
     Args:
         new, has_new: this frame's estimates ``(B, 3)`` m/s and where there is one.
         accepted: where :func:`gate_velocity` took ``new``.
+        current: the tracks' velocities before this frame ``(B, 3)`` m/s.
         pending, has_pending: the previous frame's rejected estimates.
     Returns:
         ``take (B,)`` (rejected, but confirmed: use ``new``), and the next ``pending`` /
@@ -278,7 +280,8 @@ def confirm_velocity(new: np.ndarray, has_new: np.ndarray, accepted: np.ndarray,
     rejected = has_new & ~accepted
     _, agrees = gate_velocity(new, rejected, pending, has_pending, max_change, max_direction_deg,
                               moving_speed)
-    take = rejected & has_pending & agrees
+    standing = np.linalg.norm(current[:, :2], axis=1) <= moving_speed
+    take = rejected & has_pending & agrees & standing
     left = rejected & ~take
     return take, np.where(left[:, None], new, 0.0), left
 

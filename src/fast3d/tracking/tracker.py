@@ -4,8 +4,8 @@ For each frame ``n`` (all in the world frame):
 
 1. every active track's *mean flow* is the average flow of the points of frame ``n-1`` inside its
    box; the flow outlier gate keeps the previous estimate when the velocity changes by more than
-   1.5 m/s or its direction by more than 30 deg (unless the next frame's estimate confirms the
-   change, :attr:`TrackerConfig.confirm_motion_change`; not in the paper);
+   1.5 m/s or its direction by more than 30 deg (a standing track starts moving when two
+   consecutive estimates agree, :attr:`TrackerConfig.confirm_motion_change`; not in the paper);
 2. predicted centre = previous centre + mean flow (size and heading are kept);
 3. detections are assigned to predictions by the Hungarian algorithm on IoU (> 0);
 4. assigned pairs: ``x = (c_t * x_pred + c_d * b) / (c_t + c_d)``, ``c_t <- (c_t^2 + c_d^2) /
@@ -116,12 +116,12 @@ def track_sequence(frames: list[Frame], detections_world: list[Boxes], flows: li
             f = flows[i - 1] if i - 1 < len(flows) else None
             disp, has = mean_flow(f, len(frames[i - 1].points), csr[0], csr[1], csr[2],
                                   cfg.ignore_ground_flow)
-            new_vel = disp / dt
+            new_vel, before = disp / dt, vel
             vel, took = gate_velocity(new_vel, has, vel, has_vel, cfg.max_velocity_change,
                                       cfg.max_flow_direction_change_deg, cfg.moving_speed)
             if cfg.confirm_motion_change:
                 take, pend, has_pend = confirm_velocity(
-                    new_vel, has, took, pend, has_pend, cfg.max_velocity_change,
+                    new_vel, has, took, before, pend, has_pend, cfg.max_velocity_change,
                     cfg.max_flow_direction_change_deg, cfg.moving_speed)
                 vel[take] = new_vel[take]
             has_vel = has_vel | has
