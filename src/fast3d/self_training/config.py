@@ -89,8 +89,9 @@ class SelfTrainingConfig:
     (kitti-like vehicles 3.87 x 1.63 x 1.52 m, waymo-like 4.73 x 2.08 x 1.76 m): FAST3D's
     cycle-1 model stayed 0.16 m narrower than the target vehicles while its labels were 0.07 m
     narrower. Measured (benchmarks/results/run.md, session 13: session 12's cycle-1 labels, the
-    same seed and schedule, AP_3D on the two held-out target sets): Vehicle @0.7 28.8 -> 31.0 and
-    36.6 -> 40.9, Pedestrian @0.5 51.2 -> 51.5 and 40.6 -> 41.1, Cyclist @0.5 84.6 -> 85.4.
+    same schedule, two seeds, paired, AP_3D on the two held-out target sets): Vehicle @0.7 +2.2
+    to +4.3 in all four pairs (e.g. 28.8 -> 31.0, 36.6 -> 40.9), Pedestrian @0.5 -1.0 to +0.5,
+    Cyclist @0.5 +0.8 / -2.3 (one set, 85 boxes).
     ``False``: the source model's prior in every cycle (what runs before session 13 did)."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;
