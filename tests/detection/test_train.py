@@ -257,6 +257,15 @@ def test_fine_tuning_resolves_the_size_prior_from_its_own_labels(tmp_path, sampl
     w1 = load_checkpoint(ft)["model"]
     conv = next(k for k in w0 if k.endswith("weight") and w0[k].ndim == 4)
     assert torch.allclose(w1[conv], w0[conv], atol=1e-6)
+    # a class without labels keeps the size its initial model had (the anchor heights stay the
+    # initial model's, as self-training's retrain_config leaves them)
+    cars = [(f, b.select(b.classes == "Vehicle")) for f, b in big]
+    z0 = load_detector(base).cfg.detector.anchor_z
+    only = train_detector(cars, replace(still, detector=replace(still.detector, anchor_z=z0)),
+                          tmp_path / "cars", progress=False, init_from=base)
+    s2 = np.array(load_detector(only).cfg.detector.anchor_sizes)
+    np.testing.assert_allclose(s2[0], 1.25 * s0[0], rtol=2e-3)
+    np.testing.assert_allclose(s2[1:], s0[1:])
     # a prior given explicitly is kept as given
     given = tuple(tuple(float(v) for v in s) for s in s0)
     fixed = replace(still, detector=replace(still.detector, anchor_sizes=given))

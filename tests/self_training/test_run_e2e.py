@@ -88,11 +88,15 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     text = report.read_text()
     assert "Table 1" in text and "Kalman tracker" in text
     assert (out / "report/bev_pseudo_labels.png").is_file()
-    # the re-trained model started from the source model: its config (anchors) is unchanged
+    # the re-trained model started from the source model: its detector is unchanged but for the
+    # size prior, refitted to the pseudo-labels' class means (the source's where a class has none)
+    from dataclasses import replace as _replace
+
     from fast3d.detection.checkpoint import read_run_config
     so_cfg = read_run_config(out / "center/so/train/model")
     st_cfg = read_run_config(out / "center/fast3d/cycle1/train/model")
-    assert st_cfg.detector == so_cfg.detector and st_cfg.lr == 3e-4
+    assert _replace(st_cfg.detector, anchor_sizes=so_cfg.detector.anchor_sizes) == so_cfg.detector
+    assert st_cfg.lr == 3e-4 and st_cfg.detector.anchor_sizes != so_cfg.detector.anchor_sizes
     # ... and from its weights (Sec. 3.4: each cycle re-trains the current model)
     from fast3d.detection.checkpoint import load_checkpoint
     from fast3d.detection.train import weights_digest

@@ -58,20 +58,23 @@ def prepare_sample(frame: Frame, boxes: Boxes, cfg: DetectorConfig) -> tuple[np.
     return cloud, b
 
 
-def resolve_anchors(cfg: DetectorConfig, boxes: list[Boxes]) -> DetectorConfig:
-    """Fill ``anchor_sizes`` / ``anchor_z`` with the labels' per-class mean size and height."""
+def resolve_anchors(cfg: DetectorConfig, boxes: list[Boxes],
+                    fallback_sizes: tuple | None = None) -> DetectorConfig:
+    """Fill ``anchor_sizes`` / ``anchor_z`` with the labels' per-class mean size and height; a
+    class without labels takes its ``fallback_sizes`` entry (a fine-tuning: the size its
+    initial model had), else a default."""
     if cfg.anchor_sizes is not None and cfg.anchor_z is not None:
         return cfg
     allb = Boxes.concatenate(boxes) if boxes else Boxes.empty()
     sizes, zs = [], []
-    for name in cfg.classes:
+    for c, name in enumerate(cfg.classes):
         sel = allb.boxes[allb.classes == name]
         if len(sel):
             sizes.append(tuple(round(float(v), 3) for v in sel[:, 3:6].mean(0)))
             zs.append(round(float(sel[:, 2].mean()), 3))
         else:
             size, z = DEFAULT_ANCHORS.get(name, ((1.0, 1.0, 1.5), -0.8))
-            sizes.append(size)
+            sizes.append(tuple(fallback_sizes[c]) if fallback_sizes is not None else size)
             zs.append(z)
     return replace(cfg, anchor_sizes=cfg.anchor_sizes or tuple(sizes),
                    anchor_z=cfg.anchor_z or tuple(zs))
@@ -152,7 +155,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
     prepared = [prepare_sample(f, b, cfg.detector) for f, b in train_samples]
     if not prepared or not any(len(b) for _, b in prepared):
         raise ConfigError(f"{out_dir}: no training sample has a box inside the grid / field of view")
-    cfg = replace(cfg, detector=resolve_anchors(cfg.detector, [b for _, b in prepared]))
+    fallback = read_run_config(init).detector.anchor_sizes if init is not None else None
+    cfg = replace(cfg, detector=resolve_anchors(cfg.detector, [b for _, b in prepared], fallback))
     grounds = FrameGrounds(cfg.detector) if cfg.augment.ground_aligned else None
     db = GTDatabase.build(prepared, cfg.augment.min_points, ground_function(cfg.detector)
                           if grounds else None) if cfg.augment.gt_sampling else None
