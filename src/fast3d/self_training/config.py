@@ -91,7 +91,8 @@ class SelfTrainingConfig:
     narrower. Measured (benchmarks/results/run.md, session 13: session 12's cycle-1 labels, the
     same schedule, two seeds, paired, AP_3D on the two held-out target sets): Vehicle @0.7 +2.2
     to +4.3 in all four pairs (e.g. 28.8 -> 31.0, 36.6 -> 40.9), Pedestrian @0.5 -1.0 to +0.5,
-    Cyclist @0.5 +0.8 / -2.3 (one set, 85 boxes).
+    Cyclist @0.5 +0.8 / -2.3 (one set, 85 boxes). Over 480 frames (three times the steps) one
+    training showed no difference (Vehicle @0.7 34.1 -> 33.5 and 40.3 -> 41.4).
     ``False``: the source model's prior in every cycle (what runs before session 13 did)."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;
