@@ -93,3 +93,6 @@ def test_retrain_config_keeps_the_detector_or_clears_only_its_size_prior(tmp_pat
     refit = retrain_config(tmp_path, 4, 3e-4, 7, refit_size_prior=True)
     assert refit.detector.anchor_sizes is None
     assert replace(refit.detector, anchor_sizes=sizes) == src.detector
+    # the anchor head keeps its anchors (its offsets are in units of them)
+    save_config(replace(src, detector=replace(src.detector, head="anchor")), tmp_path / "config.yaml")
+    assert retrain_config(tmp_path, 4, 3e-4, 7, refit_size_prior=True).detector.anchor_sizes == sizes

@@ -91,6 +91,7 @@ def test_a_wrong_first_flow_does_not_lock_the_track():
     paper = track_sequence(frames, dets, flows, TrackerConfig(confirm_motion_change=False))
     assert np.allclose(paper.velocity[2:], 0.0)
     ts = track_sequence(frames, dets, flows)
+    assert ts.num_tracks == 1 and len(ts) == 15 and len(paper) == 15
     np.testing.assert_allclose(ts.velocity[3:, 0], 8.0, atol=1e-3)
     # behind by half the first frame's 0.8 m (the detection's average), plus the one frame
     # whose estimate waited for its confirmation; from then on the box follows

@@ -102,9 +102,10 @@ class DetectorConfig:
     anchor_sizes: tuple[tuple[float, float, float], ...] | None = None
     """per-class anchor ``(l, w, h)``, m; ``None``: the source labels' mean sizes, filled in at
     training (the anchor design whose size bias test-time scaling overcomes, Sec. 3.1). The
-    center head's :attr:`size_prior` uses the same means. No weight depends on them: a
+    center head's :attr:`size_prior` uses the same means. No tensor depends on them, so a
     fine-tuning that leaves them ``None`` takes its own labels' means, which is what self-training
-    does with its pseudo-labels (``SelfTrainingConfig.refit_size_prior``)."""
+    does for the center head (``SelfTrainingConfig.refit_size_prior``); the anchor head's centre
+    and height offsets are in units of its anchors, so there a refit also moves the decoded boxes."""
     anchor_z: tuple[float, ...] | None = None
     """per-class anchor centre height, m; ``None``: the source labels' mean."""
     anchor_ground: bool = False

@@ -74,7 +74,8 @@ def resolve_anchors(cfg: DetectorConfig, boxes: list[Boxes],
             zs.append(round(float(sel[:, 2].mean()), 3))
         else:
             size, z = DEFAULT_ANCHORS.get(name, ((1.0, 1.0, 1.5), -0.8))
-            sizes.append(tuple(fallback_sizes[c]) if fallback_sizes is not None else size)
+            known = fallback_sizes is not None and len(fallback_sizes) == len(cfg.classes)
+            sizes.append(tuple(fallback_sizes[c]) if known else size)
             zs.append(z)
     return replace(cfg, anchor_sizes=cfg.anchor_sizes or tuple(sizes),
                    anchor_z=cfg.anchor_z or tuple(zs))

@@ -80,19 +80,21 @@ class SelfTrainingConfig:
     naive self-training, whose labels miss more objects, Vehicle recall falls (52.5 -> 39.3 %)
     and Pedestrian rises (17.3 -> 43.0 %). ``False``: keep the source model's calibration."""
     refit_size_prior: bool = True
-    """re-train with the detector's per-class size prior (``DetectorConfig.anchor_sizes``: the
-    center head's size reference, the anchor head's anchor sizes) refitted to the class means of
+    """re-train the center head with its per-class size prior (``DetectorConfig.anchor_sizes``,
+    the reference its log sizes are regressed against) refitted to the class means of
     the pseudo-labels it trains on, instead of keeping the source labels' means (not in the paper;
     label-free, and what training on any new label set does; the weights still start from the
     current model). Adam moves a weight by about the learning rate per step, so 4 epochs at 3e-4
     over a few hundred frames cannot shift a log-size output by the source-to-target ratio
     (kitti-like vehicles 3.87 x 1.63 x 1.52 m, waymo-like 4.73 x 2.08 x 1.76 m): FAST3D's
-    cycle-1 model stayed 0.16 m narrower than the target vehicles while its labels were 0.07 m
+    cycle-1 model stayed 0.15 m narrower than the target vehicles while its labels were 0.07 m
     narrower. Measured (benchmarks/results/run.md, session 13: session 12's cycle-1 labels, the
     same schedule, two seeds, paired, AP_3D on the two held-out target sets): Vehicle @0.7 +2.2
     to +4.3 in all four pairs (e.g. 28.8 -> 31.0, 36.6 -> 40.9), Pedestrian @0.5 -1.0 to +0.5,
     Cyclist @0.5 +0.8 / -2.3 (one set, 85 boxes). Over 480 frames (three times the steps) one
-    training showed no difference (Vehicle @0.7 34.1 -> 33.5 and 40.3 -> 41.4).
+    training showed no difference (Vehicle @0.7 34.1 -> 33.5 and 40.3 -> 41.4). The anchor head
+    keeps its anchors: its centre and height offsets are in units of the anchor sizes, so a refit
+    would move what its weights decode (not measured).
     ``False``: the source model's prior in every cycle (what runs before session 13 did)."""
     label_stage: str = "completed"
     """pseudo-label stage FAST3D-style methods re-train on (the last, after backward completion;

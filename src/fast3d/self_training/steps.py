@@ -189,11 +189,13 @@ def train(samples: Iterator[tuple[Frame, Boxes]], cfg, out_dir: Path,
 def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
                    refit_size_prior: bool = False):
     """The source model's resolved config with the self-training schedule (Sec. 4.1): the
-    detector itself is left exactly as it was; with ``refit_size_prior`` its per-class size prior
-    is cleared, so that the training resolves it from the pseudo-labels' class means
+    detector itself is left exactly as it was; with ``refit_size_prior`` the center head's
+    per-class size prior is cleared, so that the training resolves it from the pseudo-labels' class means
     (:attr:`~fast3d.self_training.config.SelfTrainingConfig.refit_size_prior`)."""
     from ..detection.checkpoint import read_run_config
     cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed)
-    if refit_size_prior:
+    if refit_size_prior and cfg.detector.head == "center":
+        # (the anchor head's centre and height offsets are in units of its anchor sizes, so a
+        # refit would move the boxes its weights decode; not measured, left as it was)
         cfg = replace(cfg, detector=replace(cfg.detector, anchor_sizes=None))
     return cfg
