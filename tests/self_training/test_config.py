@@ -8,7 +8,8 @@ from fast3d.self_training.config import (PRESETS, MethodConfig, RunConfig, SelfT
 
 def test_paper_defaults():
     st = SelfTrainingConfig()
-    assert st.epochs_per_cycle == 4 and st.lr == 3e-4  # Sec. 4.1
+    assert st.epochs_per_cycle == 4  # Sec. 4.1
+    assert st.lr == 1e-3  # the paper's 3e-4 is too few steps on a few hundred frames (config doc)
     assert st.max_cycles == 3
 
 

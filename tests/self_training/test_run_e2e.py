@@ -96,7 +96,7 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     so_cfg = read_run_config(out / "center/so/train/model")
     st_cfg = read_run_config(out / "center/fast3d/cycle1/train/model")
     assert _replace(st_cfg.detector, anchor_sizes=so_cfg.detector.anchor_sizes) == so_cfg.detector
-    assert st_cfg.lr == 3e-4 and st_cfg.detector.anchor_sizes != so_cfg.detector.anchor_sizes
+    assert st_cfg.lr == SelfTrainingConfig().lr and st_cfg.detector.anchor_sizes != so_cfg.detector.anchor_sizes
     # ... and from its weights (Sec. 3.4: each cycle re-trains the current model)
     from fast3d.detection.checkpoint import load_checkpoint
     from fast3d.detection.train import weights_digest

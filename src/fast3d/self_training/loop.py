@@ -1,8 +1,9 @@
 """The self-training cycle (Sec. 3.4): pseudo-label -> re-train -> repeat until convergence.
 
 FAST3D re-trains the detector on the individual boxes of its refined tracks, with the unchanged
-detection loss and the standard augmentations, for 4 epochs per cycle with Adam at 3e-4, and
-repeats until convergence (2 cycles for PointRCNN, 3 for PV-RCNN; Sec. 4.1). No source data and
+detection loss and the standard augmentations, for 4 epochs per cycle with Adam at 3e-4 (here
+1e-3 by default, see :attr:`~fast3d.self_training.config.SelfTrainingConfig.lr`), and repeats
+until convergence (2 cycles for PointRCNN, 3 for PV-RCNN; Sec. 4.1). No source data and
 no target labels are used.
 
 The paper does not say how convergence is decided. Target labels are off limits, so the rule

@@ -1,0 +1,122 @@
+"""What limits a self-training cycle: the labels or the re-training schedule? (issue 9)
+
+Re-trains cycle 1 of a finished ``fast3d run`` folder outside the run, from the run's source
+model (``<head>/so/train/model``) with the run's re-training recipe (the source model's config,
+:func:`fast3d.self_training.steps.retrain_config`, size prior refitted) on the run's target
+training frames, once per ``--labels`` entry:
+
+- ``gt``: the target ground truth, restricted to what pseudo-labels can hold (boxes with points,
+  +-60 deg, < 75 m): the ceiling of the schedule, what perfect pseudo-labels would give;
+- a method folder name (``fast3d``, ``kalman_tracker``, ``naive_st``): that method's own cycle-1
+  pseudo-labels (the run's ``label_stage``, ``completed`` unless ``--stage``);
+
+at each ``--lr`` (Adam peak learning rate of the one-cycle schedule; the paper's 3e-4) and
+``--epochs``, then scores every model on the held-out target sets ``--heldout`` with
+``bench_heldout.py``'s protocol (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). Models already
+trained into ``--out`` are reused. ``--json`` writes every figure.
+
+Target labels are used here to *measure* (the ``gt`` rows); the pipeline never reads them.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_retrain.py --run /tmp/s14/t14 --out /tmp/s14/retrain \
+        --labels gt fast3d kalman_tracker --lr 3e-4 1e-3 \
+        --heldout /tmp/s9/heldout704 /tmp/s10/heldout705 --threads 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
+from fast3d.data import open_dataset
+from fast3d.data.boxes_io import read_sequence_boxes
+from fast3d.detection.voxelize import in_fov
+from fast3d.self_training import steps as S
+
+
+def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
+    """Ground truth a pseudo-label could hold: boxes with points, in the labelling view."""
+    out = []
+    for f in frames_of_seq:
+        b = f.boxes
+        keep = (b.num_points > 0) & in_fov(b.boxes[:, :2], fov_deg) \
+            & (np.linalg.norm(b.boxes[:, :2], axis=1) < max_range)
+        out.append(b.select(keep))
+    return out
+
+
+def training_samples(run: Path, head: str, labels: str, stage: str) -> list:
+    ds = open_dataset(run / "data" / "target_train" / "dataset")
+    data = []
+    for sid in ds.sequence_ids():
+        seq = ds.sequence(sid)
+        frames = [seq.frame(i) for i in range(len(seq))]
+        if labels == "gt":
+            lab = gt_labels(frames)
+        else:
+            path = run / head / labels / "cycle1" / "labels" / stage / f"{sid}.npz"
+            if not path.is_file():
+                raise SystemExit(f"{path}: no cycle-1 pseudo-labels of {labels!r} in this run")
+            lab = read_sequence_boxes(path)[1]
+            if len(lab) != len(frames):
+                raise SystemExit(f"{path}: {len(lab)} label frames for {len(frames)} frames")
+        data += list(zip(frames, lab))
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
+    ap.add_argument("--out", type=Path, required=True, help="folder for the re-trained models")
+    ap.add_argument("--head", default="center")
+    ap.add_argument("--labels", nargs="+", default=["gt", "fast3d"])
+    ap.add_argument("--stage", default="completed")
+    ap.add_argument("--lr", type=float, nargs="+", default=[3e-4])
+    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=1, help="training seed (the run's cycle 1: seed + 1)")
+    ap.add_argument("--heldout", type=Path, nargs="+", required=True)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    so = args.run / args.head / "so" / "train" / "model"
+    fs = args.run / args.head / "fs" / "train" / "model"
+    models = {"SO": so, "FS": fs}
+    for labels in args.labels:
+        data = None
+        for lr in args.lr:
+            name = f"{labels}-lr{lr:g}-e{args.epochs}"
+            out = args.out / name
+            if not (out / "checkpoint.pt").is_file() or not (out / "train_log.json").is_file() \
+                    or len(json.loads((out / "train_log.json").read_text())["history"]) < args.epochs:
+                data = data or training_samples(args.run, args.head, labels, args.stage)
+                print(f"training {name}: {len(data)} frames, {sum(len(b) for _, b in data)} boxes",
+                      flush=True)
+                cfg = S.retrain_config(so, args.epochs, lr, args.seed, refit_size_prior=True)
+                S.train(iter(data), cfg, out, "cpu", init_from=so, progress=False)
+            models[name] = out
+    names = [cell_name(*c) for c in CELLS]
+    report = {"run": str(args.run), "epochs": args.epochs, "sets": {}}
+    for data_dir in args.heldout:
+        frames, gt = load_gt(data_dir)
+        counts = count_gt(gt)
+        rows = {name: score(m, frames, gt, counts) for name, m in models.items()}
+        report["sets"][str(data_dir)] = rows
+        print(f"\n### {data_dir.name}\n")
+        print("| model | " + " | ".join(names) + " |")
+        print("|---|" + "---|" * len(names))
+        for name, r in rows.items():
+            print(f"| {name} | " + " | ".join("-" if r[n] is None else f"{r[n]:.1f}" for n in names)
+                  + " |", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
