@@ -58,16 +58,17 @@ class SelfTrainingConfig:
     epochs_per_cycle: int = 4
     """epochs of re-training per cycle (4, Sec. 4.1)"""
     lr: float = 1e-3
-    """Adam (peak, one-cycle schedule) learning rate of re-training (unitless). The paper's is
-    3e-4 (Sec. 4.1), for OpenPCDet detectors re-trained on 200 Waymo sequences (~40k frames, tens
-    of thousands of steps per cycle); here a cycle over a few hundred frames is a few hundred
-    steps, too few at 3e-4 for even perfect labels (not in the paper). Measured
-    (``benchmarks/bench_retrain.py``, benchmarks/results/run.md, session 14: cycle 1 of the
-    `full` preset's 480 target frames, center head, 4 epochs from the 960-frame source model,
-    AP_3D on the held-out sets 704 / 705): with the target ground truth as labels Vehicle @0.7
-    36.3 / 43.1 at 3e-4, 48.0 / 55.1 at 1e-3 (FS 56.0 / 64.5); with FAST3D's own cycle-1
-    labels 32.1 / 39.7 -> 35.7 / 43.8, Cyclist @0.5 (705) 55.8 -> 64.6, Pedestrian @0.5
-    48.5 / 43.3 -> 49.1 / 41.8. ``3e-4`` is the paper's schedule."""
+    """peak learning rate of re-training (unitless; the detection package's AdamW with a
+    one-cycle schedule, as every training here). Not the paper's: it re-trains with Adam at 3e-4
+    (Sec. 4.1) on 200 Waymo sequences (~40k frames, so four epochs are thousands of optimiser
+    steps); a cycle over a few hundred frames is a few hundred steps, too few at 3e-4 even for
+    perfect labels. Measured (``benchmarks/bench_retrain.py``, benchmarks/results/run.md,
+    session 14: cycle 1 on the `full` preset's 480 target frames, center head, 4 epochs from the
+    960-frame source model, AP_3D on the held-out sets 704 / 705), Vehicle @0.7 at 3e-4 -> 1e-3:
+    target ground truth as labels 36.3 / 43.1 -> 48.0 / 55.1 (FS 56.0 / 64.5); FAST3D's labels
+    32.1 / 39.7 -> 35.7 / 43.8; the Kalman baseline's 34.6 / 43.3 -> 37.1 / 44.4. FAST3D's
+    Cyclist @0.5 (705) 55.8 -> 64.6, Pedestrian @0.5 48.5 / 43.3 -> 49.1 / 41.8. ``3e-4``: the
+    paper's value."""
     max_cycles: int = 3
     """most cycles (count); the paper converges after 2 (PointRCNN) or 3 (PV-RCNN), Sec. 4.1"""
     min_cycles: int = 1

@@ -1,0 +1,141 @@
+"""Where the flow-aware tracker's boxes lag behind moving vehicles (issue 8 / 9 diagnosis).
+
+Re-tracks the target training split of a finished ``fast3d run`` folder from its FAST3D cycle-1
+raw detections and ICP flow with the default pseudo-label config (no detector runs), and for
+every tracked box on a ground-truth vehicle that moves more than 0.1 m to the next frame
+(matched within 1.5 m, BEV centre, same frame) prints the error of its centre along the true
+heading (negative: behind the object):
+
+- of the tracker's state (the confidence-weighted update of Sec. 3.2) against the detection
+  assigned to it in that frame, and of the boxes with no detection (predicted by flow alone);
+- split by the track's speed over the true one, so that the share of the lag due to a wrong
+  velocity shows; for the tracks slower than half the true speed, their age and how fast the
+  flow of the object's own points (inside its true box, ground removed) was in the frame before.
+
+A second table scores the flow itself: the mean flow of a moving vehicle's own points against its
+true displacement, by the number of points.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_track_lag.py --run /tmp/s14/t14
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from fast3d.data import open_dataset
+from fast3d.data.boxes_io import read_sequence_boxes
+from fast3d.geometry.points import points_in_boxes_mask
+from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig, generate_tracks, to_world
+from fast3d.self_training.steps import read_split_flows
+
+MOVING = 0.1  # m per frame: a ground-truth vehicle moving more than this is "moving"
+MATCH = 1.5  # m: BEV centre distance of a tracked box to its ground truth
+
+
+def own_flow(frame, flow, box) -> tuple[np.ndarray | None, int]:
+    """Mean BEV flow of the non-ground points inside ``box`` (sensor frame) and their count."""
+    if flow is None:
+        return None, 0
+    sel = points_in_boxes_mask(frame.points[:, :3], box[None])[:, 0] & flow.valid
+    if flow.is_ground is not None:
+        sel &= ~flow.is_ground
+    return (flow.flow[sel, :2].mean(0) if sel.any() else None), int(sel.sum())
+
+
+def sequence_rows(frames, flows, tracks):
+    """Per tracked box on a moving vehicle: (has detection, state error, detection error,
+    track / true speed, age, own-flow / true speed); and per moving vehicle with points:
+    (true displacement, own-flow displacement, points)."""
+    tcls = tracks.classes[np.searchsorted(tracks.ids, tracks.track_id)]
+    first = {t: tracks.frame_index[tracks.track_id == t].min() for t in tracks.ids}
+    gtw = to_world(frames, [f.boxes for f in frames])
+    rows, flow_rows = [], []
+    for i in range(len(frames) - 1):
+        g, g2 = gtw[i], gtw[i + 1]
+        r = np.flatnonzero((tracks.frame_index == i) & (tcls == "Vehicle"))
+        for k in np.flatnonzero(g.classes == "Vehicle"):
+            m = np.flatnonzero(g2.track_ids == g.track_ids[k])
+            if not m.size:
+                continue
+            step = np.linalg.norm(g2.boxes[m[0], :2] - g.boxes[k, :2])
+            if step < MOVING:
+                continue
+            f, n = own_flow(frames[i], flows[i], frames[i].boxes.boxes[k])
+            if f is not None:
+                flow_rows.append((step, np.linalg.norm(f), n))
+            if i == 0 or not r.size:
+                continue
+            d = np.linalg.norm(tracks.boxes[r, :2] - g.boxes[k, :2], axis=1)
+            j = int(d.argmin())
+            if d[j] > MATCH:
+                continue
+            row = r[j]
+            u = np.array([np.cos(g.boxes[k, 6]), np.sin(g.boxes[k, 6])])
+            prev = np.flatnonzero(gtw[i - 1].track_ids == g.track_ids[k])
+            ratio = np.nan
+            if prev.size:
+                fp, _ = own_flow(frames[i - 1], flows[i - 1], frames[i - 1].boxes.boxes[prev[0]])
+                if fp is not None:
+                    ratio = np.linalg.norm(fp) / step
+            dt = frames[i + 1].timestamp - frames[i].timestamp
+            rows.append((tracks.is_detection[row], (tracks.boxes[row, :2] - g.boxes[k, :2]) @ u,
+                         (tracks.det_boxes[row, :2] - g.boxes[k, :2]) @ u,
+                         np.linalg.norm(tracks.velocity[row, :2]) * dt / step,
+                         i - first[tracks.track_id[row]], ratio))
+    return rows, flow_rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
+    ap.add_argument("--head", default="center")
+    args = ap.parse_args()
+    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
+    rows, flow_rows = [], []
+    for sid in ds.sequence_ids():
+        seq = ds.sequence(sid)
+        frames = [seq.frame(i) for i in range(len(seq))]
+        raw = read_sequence_boxes(args.run / args.head / "fast3d" / "cycle1" / "labels" / "raw"
+                                  / f"{sid}.npz")[1]
+        flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
+        _, stages = generate_tracks(frames, raw, flows, PseudoLabelConfig())
+        a, b = sequence_rows(frames, flows, stages["tracked"])
+        rows += a
+        flow_rows += b
+    R = np.array(rows, float).reshape(-1, 6)
+    det = R[:, 0] > 0
+    cell = lambda v: f"{np.median(v):+.3f} / {np.mean(np.abs(v)):.3f}"
+    print(f"tracked boxes on moving vehicles: {len(R)}, {det.sum()} with a detection\n")
+    print("| boxes | n | state error along the heading, median / mean abs (m) | their detection's |")
+    print("|---|---|---|---|")
+    print(f"| with a detection | {det.sum()} | {cell(R[det, 1])} | {cell(R[det, 2])} |")
+    print(f"| predicted by flow only | {(~det).sum()} | {cell(R[~det, 1])} | - |")
+    for name, lo, hi in (("track speed < 0.5 x true", -1, 0.5), ("0.5-0.9 x", 0.5, 0.9),
+                         ("0.9-1.1 x", 0.9, 1.1), ("> 1.1 x", 1.1, np.inf)):
+        s = det & (R[:, 3] >= lo) & (R[:, 3] < hi)
+        if s.any():
+            print(f"| with a detection, {name} | {s.sum()} | {cell(R[s, 1])} | {cell(R[s, 2])} |")
+    slow = det & (R[:, 3] < 0.5)
+    if slow.any():
+        print(f"\nslower than half the true speed: age (frames) 25 / 50 / 75 % "
+              + " / ".join(f"{v:.0f}" for v in np.percentile(R[slow, 4], [25, 50, 75]))
+              + "; own-point flow / true speed the frame before 25 / 50 / 75 % "
+              + " / ".join(f"{v:.2f}" for v in np.nanpercentile(R[slow, 5], [25, 50, 75])))
+    F = np.array(flow_rows, float).reshape(-1, 3)
+    print("\n| own points | moving vehicles | own-point flow / true displacement, 25 / 50 / 75 % | "
+          "error median (m) |\n|---|---|---|---|")
+    for lo, hi in ((1, 10), (10, 30), (30, 100), (100, np.inf)):
+        s = (F[:, 2] >= lo) & (F[:, 2] < hi)
+        if s.any():
+            q = np.percentile(F[s, 1] / F[s, 0], [25, 50, 75])
+            print(f"| {lo}-{hi if np.isfinite(hi) else ''} | {s.sum()} | "
+                  + " / ".join(f"{v:.2f}" for v in q) + f" | {np.median(F[s, 1] - F[s, 0]):+.3f} |")
+
+
+if __name__ == "__main__":
+    main()
