@@ -8,12 +8,14 @@ training frames, once per ``--labels`` entry:
 - ``gt``: the target ground truth, restricted to what pseudo-labels can hold (boxes with points,
   +-60 deg, < 75 m): the ceiling of the schedule, what perfect pseudo-labels would give;
 - a method folder name (``fast3d``, ``kalman_tracker``, ``naive_st``): that method's own cycle-1
-  pseudo-labels (the run's ``label_stage``, ``completed`` unless ``--stage``);
+  pseudo-labels (the stage the run trained on, from its ``labels/done.json``, unless ``--stage``);
 
 at each ``--lr`` (Adam peak learning rate of the one-cycle schedule; the paper's 3e-4) and
-``--epochs``, then scores every model on the held-out target sets ``--heldout`` with
-``bench_heldout.py``'s protocol (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). Models already
-trained into ``--out`` are reused. ``--json`` writes every figure.
+``--epochs``, with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
+scores every model on the held-out target sets ``--heldout`` with ``bench_heldout.py``'s protocol
+(no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already trained into ``--out`` is reused
+only when its saved config has the same learning rate, epochs and seed and it was fine-tuned
+from this run's source model (else the script stops). ``--json`` writes every figure.
 
 Target labels are used here to *measure* (the ``gt`` rows); the pipeline never reads them.
 
@@ -32,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
@@ -51,7 +54,32 @@ def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
     return out
 
 
-def training_samples(run: Path, head: str, labels: str, stage: str) -> list:
+def label_stage(run: Path, head: str, labels: str, stage: str | None) -> str | None:
+    """The pseudo-label stage to train on: ``stage``, else the one the run trained on."""
+    if labels == "gt" or stage:
+        return stage
+    marker = run / head / labels / "cycle1" / "labels" / "done.json"
+    if not marker.is_file():
+        raise SystemExit(f"{marker}: no finished cycle-1 pseudo-labels of {labels!r} in this run")
+    return json.loads(marker.read_text())["result"]["final_stage"]
+
+
+def reusable(out: Path, lr: float, epochs: int, seed: int, so_digest: str) -> bool:
+    """Whether ``out`` holds a finished model of these settings, fine-tuned from the run's SO."""
+    from fast3d.detection.checkpoint import load_checkpoint, read_run_config
+    if not (out / "checkpoint.pt").is_file() or not (out / "train_log.json").is_file():
+        return False
+    if len(json.loads((out / "train_log.json").read_text())["history"]) < epochs:
+        return False  # unfinished: training resumes it
+    cfg = read_run_config(out)
+    init = load_checkpoint(out).get("init_digest")
+    if (cfg.lr, cfg.epochs, cfg.seed) != (lr, epochs, seed) or init != so_digest:
+        raise SystemExit(f"{out}: holds a model of other settings (lr {cfg.lr}, {cfg.epochs} "
+                         f"epochs, seed {cfg.seed}, or another initial model); use another --out")
+    return True
+
+
+def training_samples(run: Path, head: str, labels: str, stage: str | None) -> list:
     ds = open_dataset(run / "data" / "target_train" / "dataset")
     data = []
     for sid in ds.sequence_ids():
@@ -76,29 +104,34 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True, help="folder for the re-trained models")
     ap.add_argument("--head", default="center")
     ap.add_argument("--labels", nargs="+", default=["gt", "fast3d"])
-    ap.add_argument("--stage", default="completed")
+    ap.add_argument("--stage", default=None, help="pseudo-label stage (default: the run's)")
     ap.add_argument("--lr", type=float, nargs="+", default=[3e-4])
     ap.add_argument("--epochs", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=1, help="training seed (the run's cycle 1: seed + 1)")
     ap.add_argument("--heldout", type=Path, nargs="+", required=True)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    from fast3d.detection.checkpoint import load_checkpoint
+    from fast3d.detection.train import weights_digest
     so = args.run / args.head / "so" / "train" / "model"
     fs = args.run / args.head / "fs" / "train" / "model"
-    models = {"SO": so, "FS": fs}
+    run_cfg = yaml.safe_load((args.run / "config.yaml").read_text())
+    seed = int(run_cfg.get("seed", 0)) + 1
+    refit = bool(run_cfg.get("self_training", {}).get("refit_size_prior", True))
+    so_digest = weights_digest(load_checkpoint(so)["model"])
+    models = {"SO": so, **({"FS": fs} if (fs / "checkpoint.pt").is_file() else {})}
     for labels in args.labels:
         data = None
+        stage = label_stage(args.run, args.head, labels, args.stage)
         for lr in args.lr:
             name = f"{labels}-lr{lr:g}-e{args.epochs}"
             out = args.out / name
-            if not (out / "checkpoint.pt").is_file() or not (out / "train_log.json").is_file() \
-                    or len(json.loads((out / "train_log.json").read_text())["history"]) < args.epochs:
-                data = data or training_samples(args.run, args.head, labels, args.stage)
+            if not reusable(out, lr, args.epochs, seed, so_digest):
+                data = data or training_samples(args.run, args.head, labels, stage)
                 print(f"training {name}: {len(data)} frames, {sum(len(b) for _, b in data)} boxes",
                       flush=True)
-                cfg = S.retrain_config(so, args.epochs, lr, args.seed, refit_size_prior=True)
+                cfg = S.retrain_config(so, args.epochs, lr, seed, refit_size_prior=refit)
                 S.train(iter(data), cfg, out, "cpu", init_from=so, progress=False)
             models[name] = out
     names = [cell_name(*c) for c in CELLS]

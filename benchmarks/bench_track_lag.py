@@ -9,11 +9,14 @@ heading (negative: behind the object):
 - of the tracker's state (the confidence-weighted update of Sec. 3.2) against the detection
   assigned to it in that frame, and of the boxes with no detection (predicted by flow alone);
 - split by the track's speed over the true one, so that the share of the lag due to a wrong
-  velocity shows; for the tracks slower than half the true speed, their age and how fast the
-  flow of the object's own points (inside its true box, ground removed) was in the frame before.
+  velocity shows (a track's first box has no velocity yet and is left out of this split); for
+  the tracks slower than half the true speed, their age and the flow of the object's own points
+  (inside its true box, ground removed) the frame before, along the true motion, over the true
+  step then.
 
-A second table scores the flow itself: the mean flow of a moving vehicle's own points against its
-true displacement, by the number of points.
+A second table scores the flow itself: the mean flow of a moving vehicle's own points along its
+true displacement, over that displacement, by the number of points. Matching is nearest box,
+not one-to-one; the FAST3D folder, ICP flow and the default config are fixed.
 
 Usage::
 
@@ -67,7 +70,8 @@ def sequence_rows(frames, flows, tracks):
                 continue
             f, n = own_flow(frames[i], flows[i], frames[i].boxes.boxes[k])
             if f is not None:
-                flow_rows.append((step, np.linalg.norm(f), n))
+                u_true = (g2.boxes[m[0], :2] - g.boxes[k, :2]) / step
+                flow_rows.append((step, f @ u_true, n))
             if i == 0 or not r.size:
                 continue
             d = np.linalg.norm(tracks.boxes[r, :2] - g.boxes[k, :2], axis=1)
@@ -79,9 +83,10 @@ def sequence_rows(frames, flows, tracks):
             prev = np.flatnonzero(gtw[i - 1].track_ids == g.track_ids[k])
             ratio = np.nan
             if prev.size:
+                d_prev = g.boxes[k, :2] - gtw[i - 1].boxes[prev[0], :2]
                 fp, _ = own_flow(frames[i - 1], flows[i - 1], frames[i - 1].boxes.boxes[prev[0]])
-                if fp is not None:
-                    ratio = np.linalg.norm(fp) / step
+                if fp is not None and np.linalg.norm(d_prev) > 0:
+                    ratio = (fp @ d_prev) / (d_prev @ d_prev)
             dt = frames[i + 1].timestamp - frames[i].timestamp
             rows.append((tracks.is_detection[row], (tracks.boxes[row, :2] - g.boxes[k, :2]) @ u,
                          (tracks.det_boxes[row, :2] - g.boxes[k, :2]) @ u,
@@ -115,19 +120,22 @@ def main() -> None:
     print("|---|---|---|---|")
     print(f"| with a detection | {det.sum()} | {cell(R[det, 1])} | {cell(R[det, 2])} |")
     print(f"| predicted by flow only | {(~det).sum()} | {cell(R[~det, 1])} | - |")
+    born = det & (R[:, 4] == 0)
+    print(f"| with a detection, a track's first box | {born.sum()} | {cell(R[born, 1])} | "
+          f"{cell(R[born, 2])} |")
     for name, lo, hi in (("track speed < 0.5 x true", -1, 0.5), ("0.5-0.9 x", 0.5, 0.9),
                          ("0.9-1.1 x", 0.9, 1.1), ("> 1.1 x", 1.1, np.inf)):
-        s = det & (R[:, 3] >= lo) & (R[:, 3] < hi)
+        s = det & (R[:, 4] > 0) & (R[:, 3] >= lo) & (R[:, 3] < hi)
         if s.any():
             print(f"| with a detection, {name} | {s.sum()} | {cell(R[s, 1])} | {cell(R[s, 2])} |")
-    slow = det & (R[:, 3] < 0.5)
+    slow = det & (R[:, 4] > 0) & (R[:, 3] < 0.5)
     if slow.any():
         print(f"\nslower than half the true speed: age (frames) 25 / 50 / 75 % "
               + " / ".join(f"{v:.0f}" for v in np.percentile(R[slow, 4], [25, 50, 75]))
               + "; own-point flow / true speed the frame before 25 / 50 / 75 % "
               + " / ".join(f"{v:.2f}" for v in np.nanpercentile(R[slow, 5], [25, 50, 75])))
     F = np.array(flow_rows, float).reshape(-1, 3)
-    print("\n| own points | moving vehicles | own-point flow / true displacement, 25 / 50 / 75 % | "
+    print("\n| own points | moving vehicles | own-point flow along / true displacement, 25 / 50 / 75 % | "
           "error median (m) |\n|---|---|---|---|")
     for lo, hi in ((1, 10), (10, 30), (30, 100), (100, np.inf)):
         s = (F[:, 2] >= lo) & (F[:, 2] < hi)
