@@ -30,11 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fast3d.data import open_dataset
-from fast3d.data.boxes_io import read_sequence_boxes
+from bench_track_velocity import cycle1_inputs
 from fast3d.geometry.points import points_in_boxes_mask
 from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig, generate_tracks, to_world
-from fast3d.self_training.steps import read_split_flows
 
 MOVING = 0.1  # m per frame: a ground-truth vehicle moving more than this is "moving"
 MATCH = 1.5  # m: BEV centre distance of a tracked box to its ground truth
@@ -100,14 +98,8 @@ def main() -> None:
     ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
     ap.add_argument("--head", default="center")
     args = ap.parse_args()
-    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
     rows, flow_rows = [], []
-    for sid in ds.sequence_ids():
-        seq = ds.sequence(sid)
-        frames = [seq.frame(i) for i in range(len(seq))]
-        raw = read_sequence_boxes(args.run / args.head / "fast3d" / "cycle1" / "labels" / "raw"
-                                  / f"{sid}.npz")[1]
-        flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
+    for frames, raw, flows in cycle1_inputs(args.run, args.head):
         _, stages = generate_tracks(frames, raw, flows, PseudoLabelConfig())
         a, b = sequence_rows(frames, flows, stages["tracked"])
         rows += a

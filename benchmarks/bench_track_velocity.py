@@ -74,22 +74,28 @@ def moving_vehicle_rows(frames, flows, tracks) -> np.ndarray:
     return np.array(out).reshape(-1, 4)
 
 
+def cycle1_inputs(run: Path, head: str = "center"):
+    """Per target training sequence of a run folder: its frames, FAST3D's cycle-1 raw (TTA)
+    detections and the ICP flow, the tracker's inputs as the run had them."""
+    ds = open_dataset(run / "data" / "target_train" / "dataset")
+    for sid in ds.sequence_ids():
+        seq = ds.sequence(sid)
+        frames = [seq.frame(i) for i in range(len(seq))]
+        raw = read_sequence_boxes(run / head / "fast3d" / "cycle1" / "labels" / "raw"
+                                  / f"{sid}.npz")[1]
+        yield frames, raw, read_split_flows(run / "flow" / "icp" / "flows", seq, frames)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
     ap.add_argument("--head", default="center")
     args = ap.parse_args()
-    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
     base = PseudoLabelConfig()
     for confirm in (False, True):
         cfg = replace(base, tracker=replace(base.tracker, confirm_motion_change=confirm))
         rows, labels, gts, t0 = [], [], [], time.perf_counter()
-        for sid in ds.sequence_ids():
-            seq = ds.sequence(sid)
-            frames = [seq.frame(i) for i in range(len(seq))]
-            raw = read_sequence_boxes(args.run / args.head / "fast3d" / "cycle1" / "labels" / "raw"
-                                      / f"{sid}.npz")[1]
-            flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
+        for frames, raw, flows in cycle1_inputs(args.run, args.head):
             _, stages = generate_tracks(frames, raw, flows, cfg)
             rows.append(moving_vehicle_rows(frames, flows, stages["tracked"]))
             labels += stages_to_sensor(frames, {"completed": stages["completed"]})["completed"]
