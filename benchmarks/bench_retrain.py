@@ -2,7 +2,7 @@
 
 Re-trains cycle 1 of a finished ``fast3d run`` folder outside the run, from the run's source
 model (``<head>/so/train/model``) with the run's re-training recipe (the source model's config,
-:func:`fast3d.self_training.steps.retrain_config`, size prior refitted) on the run's target
+:func:`fast3d.self_training.steps.retrain_config`, the run's size-prior setting) on the run's target
 training frames, once per ``--labels`` entry:
 
 - ``gt``: the target ground truth, restricted to what pseudo-labels can hold (boxes with points,
@@ -10,7 +10,7 @@ training frames, once per ``--labels`` entry:
 - a method folder name (``fast3d``, ``kalman_tracker``, ``naive_st``): that method's own cycle-1
   pseudo-labels (the stage the run trained on, from its ``labels/done.json``, unless ``--stage``);
 
-at each ``--lr`` (Adam peak learning rate of the one-cycle schedule; the paper's 3e-4) and
+at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
 ``--epochs``, with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
 scores every model on the held-out target sets ``--heldout`` with ``bench_heldout.py``'s protocol
 (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already trained into ``--out`` is reused

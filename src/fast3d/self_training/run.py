@@ -9,7 +9,7 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
-    <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, Adam 1e-3)
+    <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, AdamW peak 1e-3)
     <head>/<method>/cycle<k>/eval     scored on target val
     <head>/<method>/cycle<k>/detect   detections of the cycle's model for the next cycle
     <head>/fs/*, <head>/sn/*          fully supervised (upper bound) and SN baselines
