@@ -38,23 +38,25 @@ MOVING = 0.1  # m per frame: a ground-truth vehicle moving more than this is "mo
 MATCH = 1.5  # m: BEV centre distance of a tracked box to its ground truth
 
 
-def own_flow(frame, flow, box) -> tuple[np.ndarray | None, int]:
-    """Mean BEV flow of the non-ground points inside ``box`` (sensor frame) and their count."""
+def own_flows(frame, flow) -> list:
+    """Per ground-truth box of ``frame``: the mean BEV flow of its non-ground points (``None``
+    without any) and their count; one points-in-boxes pass per frame."""
     if flow is None:
-        return None, 0
-    sel = points_in_boxes_mask(frame.points[:, :3], box[None])[:, 0] & flow.valid
-    if flow.is_ground is not None:
-        sel &= ~flow.is_ground
-    return (flow.flow[sel, :2].mean(0) if sel.any() else None), int(sel.sum())
+        return [(None, 0)] * len(frame.boxes)
+    ok = flow.valid if flow.is_ground is None else flow.valid & ~flow.is_ground
+    inside = points_in_boxes_mask(frame.points[:, :3], frame.boxes.boxes) & ok[:, None]
+    return [(flow.flow[inside[:, k], :2].mean(0) if inside[:, k].any() else None,
+             int(inside[:, k].sum())) for k in range(inside.shape[1])]
 
 
 def sequence_rows(frames, flows, tracks):
     """Per tracked box on a moving vehicle: (has detection, state error, detection error,
     track / true speed, age, own-flow / true speed); and per moving vehicle with points:
-    (true displacement, own-flow displacement, points)."""
+    (true displacement, own flow along it, points)."""
     tcls = tracks.classes[np.searchsorted(tracks.ids, tracks.track_id)]
     first = {t: tracks.frame_index[tracks.track_id == t].min() for t in tracks.ids}
     gtw = to_world(frames, [f.boxes for f in frames])
+    own = [own_flows(f, fl) for f, fl in zip(frames[:-1], flows)]
     rows, flow_rows = [], []
     for i in range(len(frames) - 1):
         g, g2 = gtw[i], gtw[i + 1]
@@ -66,7 +68,7 @@ def sequence_rows(frames, flows, tracks):
             step = np.linalg.norm(g2.boxes[m[0], :2] - g.boxes[k, :2])
             if step < MOVING:
                 continue
-            f, n = own_flow(frames[i], flows[i], frames[i].boxes.boxes[k])
+            f, n = own[i][k]
             if f is not None:
                 u_true = (g2.boxes[m[0], :2] - g.boxes[k, :2]) / step
                 flow_rows.append((step, f @ u_true, n))
@@ -82,7 +84,7 @@ def sequence_rows(frames, flows, tracks):
             ratio = np.nan
             if prev.size:
                 d_prev = g.boxes[k, :2] - gtw[i - 1].boxes[prev[0], :2]
-                fp, _ = own_flow(frames[i - 1], flows[i - 1], frames[i - 1].boxes.boxes[prev[0]])
+                fp = own[i - 1][prev[0]][0]
                 if fp is not None and np.linalg.norm(d_prev) > 0:
                     ratio = (fp @ d_prev) / (d_prev @ d_prev)
             dt = frames[i + 1].timestamp - frames[i].timestamp
