@@ -9,6 +9,13 @@ than the Kalman tracker's?" (issue 9)::
 
     .venv/bin/python benchmarks/bench_run_labels.py --run /tmp/s10/t10 --cycle 1 \
         --methods fast3d kalman_tracker --stages thresholded completed
+
+``--oracle`` adds, per method, stage and class, the matched labels' signed box errors (median;
+centre along / across the true heading, and across signed *toward the sensor*, which shows a box
+that hugs the face the sensor sees) and the share of matched labels at the strict IoU as labelled
+and with one component taken from the ground truth (``bench_box_errors.py``'s oracles): the
+component whose oracle gains most is the one the refinement should fix. Stages a method does not
+write (naive self-training has only ``raw`` and ``thresholded``) are skipped.
 """
 
 from __future__ import annotations
@@ -16,6 +23,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from bench_box_errors import ORACLES, component_errors, matched_pairs, oracle_shares
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
 from fast3d.evaluation import pseudo_label_quality
@@ -36,6 +46,28 @@ def method_labels(run: Path, head: str, method: str, cycle: int, stage: str, ids
     return out
 
 
+def toward_sensor_across(G: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Centre error across the true heading, positive toward the sensor (at the origin)."""
+    c, s = np.cos(G[:, 6]), np.sin(G[:, 6])
+    d = P[:, :2] - G[:, :2]
+    to_sensor_across = G[:, 0] * s - G[:, 1] * c   # (-G) . (-sin, cos)
+    return (-d[:, 0] * s + d[:, 1] * c) * np.sign(to_sensor_across)
+
+
+def oracle_rows(gt_by_seq: dict, labels_by_seq: dict, cls: str) -> tuple[str, str] | None:
+    """(errors row, oracle row) of one label set and class, or ``None`` when nothing matched."""
+    G, P = matched_pairs(gt_by_seq, labels_by_seq, cls, 2.0 if cls != "Pedestrian" else 1.0,
+                         fov_deg=60.0)
+    if not len(G):
+        return None
+    e = component_errors(G, P)
+    err = [f"{np.median(e[k]):+.3f}" for k in ("along", "across")]
+    err.append(f"{np.median(toward_sensor_across(G, P)):+.3f}")
+    err += [f"{np.median(e[k]):+.3f}" for k in ("z", "l", "w", "h", "yaw (deg)")]
+    o = oracle_shares(G, P, STRICT_IOU[cls])
+    return f"{len(G)} | " + " | ".join(err), " | ".join(f"{v:.1f}" for v in o.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="a fast3d run folder")
@@ -45,32 +77,51 @@ def main() -> None:
                     help="method folders under <run>/<head> (e.g. fast3d, kalman_tracker, naive_st)")
     ap.add_argument("--stages", nargs="+", default=["thresholded", "completed"])
     ap.add_argument("--classes", nargs="+", default=list(STRICT_IOU))
+    ap.add_argument("--oracle", action="store_true",
+                    help="also the matched labels' signed errors and oracle shares")
     args = ap.parse_args()
     ds = open_dataset(args.run / "data" / "target_train" / "dataset")
     ids = ds.sequence_ids()
-    gt = []
+    gt_by_seq = {}
     for sid in ids:
         seq = ds.sequence(sid)
-        gt.extend(seq.frame(i).boxes for i in range(len(seq)))
+        gt_by_seq[sid] = [seq.frame(i).boxes for i in range(len(seq))]
+    gt = [b for sid in ids for b in gt_by_seq[sid]]
     print(f"{args.run}, {args.head}, cycle {args.cycle}: {len(ids)} sequences, {len(gt)} frames; "
           "strict IoU, +-60 deg, < 75 m\n")
     print("| method | stage | class | labels | precision | recall | "
           + " | ".join(ERRORS.values()) + " |")
     print("|---|---|---|---|---|---|" + "---|" * len(ERRORS))
-    for method in args.methods:
-        for stage in args.stages:
-            labels = method_labels(args.run, args.head, method, args.cycle, stage, ids)
-            q = pseudo_label_quality(labels, gt, {"strict": STRICT_IOU}, ranges=None,
-                                     fov_deg=60.0, max_range=75.0)
-            for cls in args.classes:
-                r = q.get(f"strict/{cls}/all")
-                if r is None:
-                    continue
-                pct = [f"{100 * v:.1f}" if v is not None else "-"
-                       for v in (r["precision"], r["recall"])]
-                err = [f"{r[k]:.3f}" if r[k] is not None else "-" for k in ERRORS]
-                print(f"| {method} | {stage} | {cls} | {r['num_pred']} | " + " | ".join(pct + err)
-                      + " |")
+    written = [(m, st) for m in args.methods for st in args.stages
+               if (args.run / args.head / m / f"cycle{args.cycle}" / "labels" / st).is_dir()]
+    for method, stage in written:
+        labels = method_labels(args.run, args.head, method, args.cycle, stage, ids)
+        q = pseudo_label_quality(labels, gt, {"strict": STRICT_IOU}, ranges=None,
+                                 fov_deg=60.0, max_range=75.0)
+        for cls in args.classes:
+            r = q.get(f"strict/{cls}/all")
+            if r is None:
+                continue
+            pct = [f"{100 * v:.1f}" if v is not None else "-"
+                   for v in (r["precision"], r["recall"])]
+            err = [f"{r[k]:.3f}" if r[k] is not None else "-" for k in ERRORS]
+            print(f"| {method} | {stage} | {cls} | {r['num_pred']} | " + " | ".join(pct + err)
+                  + " |")
+    if not args.oracle:
+        return
+    print("\nMatched labels (nearest of the class within 2 m, pedestrians 1 m; +-60 deg): signed "
+          "median errors (m, yaw deg; 'across to sensor' positive toward the sensor) and the share "
+          "(%) at the strict IoU as labelled / with one component from the ground truth\n")
+    print("| method | stage | class | matched | along | across | across to sensor | z | l | w | h "
+          "| yaw | as labelled | " + " | ".join(ORACLES) + " |")
+    print("|---|---|---|---|" + "---|" * (9 + len(ORACLES)))
+    for method, stage in written:
+        folder = args.run / args.head / method / f"cycle{args.cycle}" / "labels" / stage
+        by_seq = {sid: read_sequence_boxes(folder / f"{sid}.npz")[1] for sid in ids}
+        for cls in args.classes:
+            rows = oracle_rows(gt_by_seq, by_seq, cls)
+            if rows:
+                print(f"| {method} | {stage} | {cls} | {rows[0]} | {rows[1]} |")
 
 
 if __name__ == "__main__":
