@@ -9,6 +9,11 @@ training frames, once per ``--labels`` entry:
   +-60 deg, < 75 m): the ceiling of the schedule, what perfect pseudo-labels would give;
 - a method folder name (``fast3d``, ``kalman_tracker``, ``naive_st``): that method's own cycle-1
   pseudo-labels (the stage the run trained on, from its ``labels/done.json``, unless ``--stage``);
+- ``METHOD_tp``: those labels without the ones on no object (one-to-one per class by BEV IoU
+  >= ``MATCH_IOU``, the loose pedestrian threshold), i.e. the method's boxes at 100 % precision;
+- ``gt_of_METHOD``: the ground-truth boxes of exactly the objects ``METHOD_tp`` holds, i.e. the
+  method's recall with perfect boxes. ``METHOD`` -> ``METHOD_tp`` -> ``gt_of_METHOD`` -> ``gt``
+  splits the gap to the ceiling into false positives, box errors and missed objects;
 
 at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
 ``--epochs``, with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
@@ -24,6 +29,8 @@ Usage::
     .venv/bin/python benchmarks/bench_retrain.py --run /tmp/s14/t14 --out /tmp/s14/retrain \
         --labels gt fast3d kalman_tracker --lr 3e-4 1e-3 \
         --heldout /tmp/s9/heldout704 /tmp/s10/heldout705 --threads 2
+    # where the gap to the ceiling comes from (false positives, box errors, missed objects):
+    ... --labels gt fast3d fast3d_tp gt_of_fast3d --lr 1e-3
 """
 
 from __future__ import annotations
@@ -36,11 +43,17 @@ import numpy as np
 import torch
 import yaml
 
+from scipy.optimize import linear_sum_assignment
+
 from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
 from fast3d.detection.voxelize import in_fov
+from fast3d.geometry import iou_bev
 from fast3d.self_training import steps as S
+
+#: BEV IoU at which a pseudo-label counts as found on a ground-truth object (``_tp`` / ``gt_of_``)
+MATCH_IOU = 0.25
 
 
 def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
@@ -54,13 +67,43 @@ def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
     return out
 
 
+def match_labels(labels, gt, min_iou: float = MATCH_IOU) -> tuple[np.ndarray, np.ndarray]:
+    """``(label_index, gt_index)``: one-to-one pairs of the same class with BEV IoU >= ``min_iou``
+    (Hungarian on IoU, per class)."""
+    li, gi = [], []
+    for cls in np.unique(labels.classes):
+        a, b = np.flatnonzero(labels.classes == cls), np.flatnonzero(gt.classes == cls)
+        if not a.size or not b.size:
+            continue
+        iou = iou_bev(labels.boxes[a], gt.boxes[b])
+        r, c = linear_sum_assignment(-iou)
+        ok = iou[r, c] >= min_iou
+        li.append(a[r[ok]])
+        gi.append(b[c[ok]])
+    if not li:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(li), np.concatenate(gi)
+
+
+def split_labels(labels: str) -> tuple[str, str]:
+    """``(kind, method)``: ``("gt", "")``, ``("own", m)``, ``("tp", m)`` or ``("gt_of", m)``."""
+    if labels == "gt":
+        return "gt", ""
+    if labels.startswith("gt_of_"):
+        return "gt_of", labels[len("gt_of_"):]
+    if labels.endswith("_tp"):
+        return "tp", labels[:-len("_tp")]
+    return "own", labels
+
+
 def label_stage(run: Path, head: str, labels: str, stage: str | None) -> str | None:
     """The pseudo-label stage to train on: ``stage``, else the one the run trained on."""
-    if labels == "gt" or stage:
+    kind, method = split_labels(labels)
+    if kind == "gt" or stage:
         return stage
-    marker = run / head / labels / "cycle1" / "labels" / "done.json"
+    marker = run / head / method / "cycle1" / "labels" / "done.json"
     if not marker.is_file():
-        raise SystemExit(f"{marker}: no finished cycle-1 pseudo-labels of {labels!r} in this run")
+        raise SystemExit(f"{marker}: no finished cycle-1 pseudo-labels of {method!r} in this run")
     return json.loads(marker.read_text())["result"]["final_stage"]
 
 
@@ -85,15 +128,21 @@ def training_samples(run: Path, head: str, labels: str, stage: str | None) -> li
     for sid in ds.sequence_ids():
         seq = ds.sequence(sid)
         frames = [seq.frame(i) for i in range(len(seq))]
-        if labels == "gt":
-            lab = gt_labels(frames)
+        kind, method = split_labels(labels)
+        gt = gt_labels(frames)
+        if kind == "gt":
+            lab = gt
         else:
-            path = run / head / labels / "cycle1" / "labels" / stage / f"{sid}.npz"
+            path = run / head / method / "cycle1" / "labels" / stage / f"{sid}.npz"
             if not path.is_file():
-                raise SystemExit(f"{path}: no cycle-1 pseudo-labels of {labels!r} in this run")
+                raise SystemExit(f"{path}: no cycle-1 pseudo-labels of {method!r} in this run")
             lab = read_sequence_boxes(path)[1]
             if len(lab) != len(frames):
                 raise SystemExit(f"{path}: {len(lab)} label frames for {len(frames)} frames")
+            if kind != "own":
+                pairs = [match_labels(b, g) for b, g in zip(lab, gt)]
+                lab = [b.select(li) if kind == "tp" else g.select(gi)
+                       for b, g, (li, gi) in zip(lab, gt, pairs)]
         data += list(zip(frames, lab))
     return data
 
