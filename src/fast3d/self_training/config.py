@@ -67,8 +67,10 @@ class SelfTrainingConfig:
     960-frame source model, AP_3D on the held-out sets 704 / 705), Vehicle @0.7 at 3e-4 -> 1e-3:
     target ground truth as labels 36.3 / 43.1 -> 48.0 / 55.1 (FS 56.0 / 64.5); FAST3D's labels
     32.1 / 39.7 -> 35.7 / 43.8; the Kalman baseline's 34.6 / 43.3 -> 37.1 / 44.4. FAST3D's
-    Cyclist @0.5 (705) 55.8 -> 64.6, Pedestrian @0.5 48.5 / 43.3 -> 49.1 / 41.8. The anchor head
-    and the `quick` preset were not measured at 1e-3. ``3e-4``: the paper's value."""
+    Cyclist @0.5 (705) 55.8 -> 64.6, Pedestrian @0.5 48.5 / 43.3 -> 49.1 / 41.8. The whole run
+    at 1e-3 (session 15, two cycles): FAST3D Vehicle @0.7 41.1 / 50.4, 73.1 / 77.2 % of the gap
+    (at 3e-4: 56.8 / 59.9 %). The anchor head was not measured at 1e-3. ``3e-4``: the paper's
+    value."""
     max_cycles: int = 3
     """most cycles (count); the paper converges after 2 (PointRCNN) or 3 (PV-RCNN), Sec. 4.1"""
     min_cycles: int = 1
