@@ -10,7 +10,7 @@ training frames, once per ``--labels`` entry:
 - a method folder name (``fast3d``, ``kalman_tracker``, ``naive_st``): that method's own cycle-1
   pseudo-labels (the stage the run trained on, from its ``labels/done.json``, unless ``--stage``);
 - ``METHOD_tp``: those labels without the ones on no object (one-to-one per class by BEV IoU
-  >= ``MATCH_IOU``, the loose pedestrian threshold), i.e. the method's boxes at 100 % precision;
+  above ``MATCH_IOU``, the loose pedestrian threshold), i.e. the method's boxes at 100 % precision;
 - ``gt_of_METHOD``: the ground-truth boxes of exactly the objects ``METHOD_tp`` holds, i.e. the
   method's recall with perfect boxes. ``METHOD`` -> ``METHOD_tp`` -> ``gt_of_METHOD`` -> ``gt``
   splits the gap to the ceiling into false positives, box errors and missed objects;
@@ -43,16 +43,15 @@ import numpy as np
 import torch
 import yaml
 
-from scipy.optimize import linear_sum_assignment
-
 from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
 from fast3d.detection.voxelize import in_fov
-from fast3d.geometry import iou_bev
 from fast3d.self_training import steps as S
+from fast3d.tracking.config import TrackerConfig
+from fast3d.tracking.tracker import associate
 
-#: BEV IoU at which a pseudo-label counts as found on a ground-truth object (``_tp`` / ``gt_of_``)
+#: BEV IoU above which a pseudo-label counts as found on a ground-truth object (``_tp`` / ``gt_of_``)
 MATCH_IOU = 0.25
 
 
@@ -68,21 +67,10 @@ def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
 
 
 def match_labels(labels, gt, min_iou: float = MATCH_IOU) -> tuple[np.ndarray, np.ndarray]:
-    """``(label_index, gt_index)``: one-to-one pairs of the same class with BEV IoU >= ``min_iou``
-    (Hungarian on IoU, per class)."""
-    li, gi = [], []
-    for cls in np.unique(labels.classes):
-        a, b = np.flatnonzero(labels.classes == cls), np.flatnonzero(gt.classes == cls)
-        if not a.size or not b.size:
-            continue
-        iou = iou_bev(labels.boxes[a], gt.boxes[b])
-        r, c = linear_sum_assignment(-iou)
-        ok = iou[r, c] >= min_iou
-        li.append(a[r[ok]])
-        gi.append(b[c[ok]])
-    if not li:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(li), np.concatenate(gi)
+    """``(label_index, gt_index)``: one-to-one pairs of the same class with BEV IoU above
+    ``min_iou`` (the tracker's Hungarian association, :func:`fast3d.tracking.tracker.associate`)."""
+    return associate(labels.boxes, labels.classes, gt,
+                     TrackerConfig(association_iou="bev", class_aware=True, min_iou=min_iou))
 
 
 def split_labels(labels: str) -> tuple[str, str]:
@@ -125,13 +113,12 @@ def reusable(out: Path, lr: float, epochs: int, seed: int, so_digest: str) -> bo
 def training_samples(run: Path, head: str, labels: str, stage: str | None) -> list:
     ds = open_dataset(run / "data" / "target_train" / "dataset")
     data = []
+    kind, method = split_labels(labels)
     for sid in ds.sequence_ids():
         seq = ds.sequence(sid)
         frames = [seq.frame(i) for i in range(len(seq))]
-        kind, method = split_labels(labels)
-        gt = gt_labels(frames)
         if kind == "gt":
-            lab = gt
+            lab = gt_labels(frames)
         else:
             path = run / head / method / "cycle1" / "labels" / stage / f"{sid}.npz"
             if not path.is_file():
@@ -140,6 +127,7 @@ def training_samples(run: Path, head: str, labels: str, stage: str | None) -> li
             if len(lab) != len(frames):
                 raise SystemExit(f"{path}: {len(lab)} label frames for {len(frames)} frames")
             if kind != "own":
+                gt = gt_labels(frames)
                 pairs = [match_labels(b, g) for b, g in zip(lab, gt)]
                 lab = [b.select(li) if kind == "tp" else g.select(gi)
                        for b, g, (li, gi) in zip(lab, gt, pairs)]

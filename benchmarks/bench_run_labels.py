@@ -36,14 +36,11 @@ ERRORS = {"translation_error": "centre err (m)", "size_error": "size err (m)",
           "heading_error": "heading err (rad)", "mean_iou": "mean IoU"}
 
 
-def method_labels(run: Path, head: str, method: str, cycle: int, stage: str, ids: list[str]):
-    """Per-frame labels of every sequence of ``ids``, concatenated in that order."""
+def method_labels(run: Path, head: str, method: str, cycle: int, stage: str,
+                  ids: list[str]) -> dict:
+    """Sequence id -> per-frame labels of ``method`` at ``stage`` of ``cycle``."""
     folder = run / head / method / f"cycle{cycle}" / "labels" / stage
-    out = []
-    for sid in ids:
-        _, per_frame = read_sequence_boxes(folder / f"{sid}.npz")
-        out.extend(per_frame)
-    return out
+    return {sid: read_sequence_boxes(folder / f"{sid}.npz")[1] for sid in ids}
 
 
 def toward_sensor_across(G: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -94,8 +91,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|" + "---|" * len(ERRORS))
     written = [(m, st) for m in args.methods for st in args.stages
                if (args.run / args.head / m / f"cycle{args.cycle}" / "labels" / st).is_dir()]
-    for method, stage in written:
-        labels = method_labels(args.run, args.head, method, args.cycle, stage, ids)
+    sets = {(m, st): method_labels(args.run, args.head, m, args.cycle, st, ids)
+            for m, st in written}
+    for (method, stage), by_seq in sets.items():
+        labels = [b for sid in ids for b in by_seq[sid]]
         q = pseudo_label_quality(labels, gt, {"strict": STRICT_IOU}, ranges=None,
                                  fov_deg=60.0, max_range=75.0)
         for cls in args.classes:
@@ -115,9 +114,7 @@ def main() -> None:
     print("| method | stage | class | matched | along | across | across to sensor | z | l | w | h "
           "| yaw | as labelled | " + " | ".join(ORACLES) + " |")
     print("|---|---|---|---|" + "---|" * (9 + len(ORACLES)))
-    for method, stage in written:
-        folder = args.run / args.head / method / f"cycle{args.cycle}" / "labels" / stage
-        by_seq = {sid: read_sequence_boxes(folder / f"{sid}.npz")[1] for sid in ids}
+    for (method, stage), by_seq in sets.items():
         for cls in args.classes:
             rows = oracle_rows(gt_by_seq, by_seq, cls)
             if rows:

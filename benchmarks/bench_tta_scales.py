@@ -77,13 +77,12 @@ def main() -> None:
             g = f.boxes
             tagged = [p[i].with_(track_ids=np.full(len(p[i]), k))  # the scale index as a tag
                       for k, p in enumerate(per_scale)]
-            merged = merge_detections(tagged, cfg)
+            sets: dict[str, Boxes] = {f"x{s:g}": p[i] for s, p in zip(cfg.scales, per_scale)}
+            sets["merged"] = merge_detections(tagged, cfg)
             for cls, tol in MATCH_M.items():
                 sel = (g.classes == cls) & (g.num_points >= args.min_points) \
                     & in_fov(g.boxes[:, :2], 45.0)
                 gb = g.boxes[sel]
-                sets: dict[str, Boxes] = {f"x{s:g}": p[i] for s, p in zip(cfg.scales, per_scale)}
-                sets["merged"] = merged
                 for name, b in sets.items():
                     m = b.classes == cls
                     gi, di = nearest(gb, b.boxes[m], tol)
