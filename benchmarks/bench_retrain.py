@@ -14,6 +14,10 @@ training frames, once per ``--labels`` entry:
 - ``gt_of_METHOD``: the ground-truth boxes of exactly the objects ``METHOD_tp`` holds, i.e. the
   method's recall with perfect boxes. ``METHOD`` -> ``METHOD_tp`` -> ``gt_of_METHOD`` -> ``gt``
   splits the gap to the ceiling into false positives, box errors and missed objects;
+- ``METHOD_gt-COMPONENT-CLASS`` (e.g. ``fast3d_gt-w-Pedestrian``, ``fast3d_gt-xy-Vehicle``): the
+  method's labels with one box component of its ``CLASS`` labels on an object copied from that
+  object's ground truth (``bench_box_errors.ORACLES``: xy, z, l, w, h, lwh, z+h, yaw), the
+  others as they are: what that component's errors cost the re-trained model;
 
 at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
 ``--epochs``, with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
@@ -43,6 +47,7 @@ import numpy as np
 import torch
 import yaml
 
+from bench_box_errors import ORACLES
 from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
@@ -74,14 +79,32 @@ def match_labels(labels, gt, min_iou: float = MATCH_IOU) -> tuple[np.ndarray, np
 
 
 def split_labels(labels: str) -> tuple[str, str]:
-    """``(kind, method)``: ``("gt", "")``, ``("own", m)``, ``("tp", m)`` or ``("gt_of", m)``."""
+    """``(kind, method)``: ``("gt", "")``, ``("own", m)``, ``("tp", m)``, ``("gt_of", m)`` or
+    ``("gt-COMPONENT-CLASS", m)``."""
     if labels == "gt":
         return "gt", ""
     if labels.startswith("gt_of_"):
         return "gt_of", labels[len("gt_of_"):]
     if labels.endswith("_tp"):
         return "tp", labels[:-len("_tp")]
+    if "_gt-" in labels:
+        method, oracle = labels.split("_gt-", 1)
+        component, _, cls = oracle.partition("-")
+        if component not in ORACLES or cls not in ("Vehicle", "Pedestrian", "Cyclist"):
+            raise SystemExit(f"--labels {labels}: expected METHOD_gt-COMPONENT-CLASS with a "
+                             f"component of {list(ORACLES)} and a class name")
+        return f"gt-{oracle}", method
     return "own", labels
+
+
+def with_oracle(lab, gt, li, gi, kind: str):
+    """``lab`` with the ``gt-COMPONENT-CLASS`` component of its matched ``CLASS`` boxes from ``gt``."""
+    component, _, cls = kind[len("gt-"):].partition("-")
+    sel = lab.classes[li] == cls
+    boxes = lab.boxes.copy()
+    cols = ORACLES[component]
+    boxes[np.ix_(li[sel], cols)] = gt.boxes[np.ix_(gi[sel], cols)]
+    return lab.with_(boxes=boxes)
 
 
 def label_stage(run: Path, head: str, labels: str, stage: str | None) -> str | None:
@@ -129,7 +152,8 @@ def training_samples(run: Path, head: str, labels: str, stage: str | None) -> li
             if kind != "own":
                 gt = gt_labels(frames)
                 pairs = [match_labels(b, g) for b, g in zip(lab, gt)]
-                lab = [b.select(li) if kind == "tp" else g.select(gi)
+                lab = [b.select(li) if kind == "tp" else g.select(gi) if kind == "gt_of"
+                       else with_oracle(b, g, li, gi, kind)
                        for b, g, (li, gi) in zip(lab, gt, pairs)]
         data += list(zip(frames, lab))
     return data
