@@ -52,6 +52,7 @@ from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
 from fast3d.detection.voxelize import in_fov
+from fast3d.records import CLASS_NAMES
 from fast3d.self_training import steps as S
 from fast3d.tracking.config import TrackerConfig
 from fast3d.tracking.tracker import associate
@@ -90,7 +91,7 @@ def split_labels(labels: str) -> tuple[str, str]:
     if "_gt-" in labels:
         method, oracle = labels.split("_gt-", 1)
         component, _, cls = oracle.partition("-")
-        if component not in ORACLES or cls not in ("Vehicle", "Pedestrian", "Cyclist"):
+        if component not in ORACLES or cls not in CLASS_NAMES:
             raise SystemExit(f"--labels {labels}: expected METHOD_gt-COMPONENT-CLASS with a "
                              f"component of {list(ORACLES)} and a class name")
         return f"gt-{oracle}", method
