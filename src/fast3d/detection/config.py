@@ -75,6 +75,26 @@ class GridConfig:
 
 
 @dataclass(frozen=True)
+class RefinerConfig:
+    """The second, point-based stage (:mod:`fast3d.detection.box_refiner`): each first-stage box
+    refined from the raw points around it, as the paper's two-stage detectors (PointRCNN,
+    PV-RCNN, Sec. 4.1) do. Off by default: runs saved before it read as one-stage detectors."""
+
+    enabled: bool = False
+    """refine every detection from its points (trained beside the first stage)."""
+    points: int = 128
+    """most points pooled per box (PointRCNN pools 512 from denser clouds)."""
+    margin: float = 0.3
+    """the box is enlarged by this much on every side before its points are pooled, m."""
+    channels: int = 64
+    """PointNet width (the box MLP is twice as wide)."""
+    proposals: int = 2
+    """jittered proposals per training box and frame."""
+    weight: float = 1.0
+    """weight of its loss in the training total."""
+
+
+@dataclass(frozen=True)
 class DetectorConfig:
     """Network and head of a built-in detector."""
 
@@ -203,6 +223,8 @@ class DetectorConfig:
     """per-class rotated BEV NMS IoU of one forward pass."""
     max_detections: int = 100
     """most boxes per frame."""
+    refiner: RefinerConfig = field(default_factory=RefinerConfig)
+    """the optional second stage that refines each box from its points."""
 
 
 @dataclass(frozen=True)
@@ -250,6 +272,11 @@ class TrainConfig:
     """gradient norm clip."""
     seed: int = 0
     """seed of initialisation, shuffling and augmentation."""
+    frozen: tuple[str, ...] = ()
+    """parts of the first stage (``encoder``, ``backbone``, ``head``) whose weights (and batch-norm
+    statistics) stay as ``--init-from`` left them. All three: only the second stage
+    (``detector.refiner``) trains, and the first stage's loss is not computed (adding a refiner
+    to a trained one-stage model)."""
 
 
 def _quick() -> TrainConfig:

@@ -15,6 +15,7 @@ from ..geometry import nms_bev, wrap_yaw
 from ..records import Boxes
 from .anchor_head import AnchorHead
 from .backbone import BEVBackbone
+from .box_refiner import BoxRefiner
 from .center_head import CenterHead
 from .config import DetectorConfig
 from .encoder import PillarEncoder
@@ -56,6 +57,7 @@ class PillarDetector(nn.Module):
         self.encoder = PillarEncoder(cfg.grid, cfg.pillar_channels)
         self.backbone = BEVBackbone(cfg, cfg.pillar_channels)
         self.head = HEADS[cfg.head](cfg, self.backbone.out_channels)
+        self.refiner = BoxRefiner(cfg.refiner, len(cfg.classes)) if cfg.refiner.enabled else None
 
     def forward(self, clouds: list[np.ndarray]) -> dict[str, torch.Tensor]:
         dev = next(self.parameters()).device
@@ -76,9 +78,33 @@ class PillarDetector(nn.Module):
         low = ground_height_map(pillars, c.grid, stride, c.grid.height_window, "min")
         return torch.cat([low if name in c.ground_min_classes else main for name in c.classes], 1)
 
-    def loss(self, clouds: list[np.ndarray], boxes: list[Boxes]) -> dict[str, torch.Tensor]:
-        """Training losses of a batch (``boxes`` in the clouds' frame, cropped to the grid)."""
-        return self.head.loss(self(clouds), boxes)
+    def loss(self, clouds: list[np.ndarray], boxes: list[Boxes],
+             first_stage: bool = True) -> dict[str, torch.Tensor]:
+        """Training losses of a batch (``boxes`` in the clouds' frame, cropped to the grid); with
+        the second stage, its ``refine`` loss is added to the total (``first_stage=False``: only
+        that one, the first stage is not run)."""
+        dev = next(self.parameters()).device
+        losses = (self.head.loss(self(clouds), boxes) if first_stage
+                  else {"total": torch.zeros((), device=dev)})
+        if self.refiner is not None:
+            lut = {c: i for i, c in enumerate(self.cfg.classes)}
+            keep = [np.isin(b.classes, self.cfg.classes) for b in boxes]
+            rng = np.random.default_rng(int(torch.randint(2 ** 31 - 1, (1,))))
+            ref = self.refiner.loss(
+                [torch.as_tensor(c[:, :3], dtype=torch.float32, device=dev) for c in clouds],
+                [b.boxes[k] for b, k in zip(boxes, keep)],
+                [np.array([lut[n] for n in b.classes[k]], dtype=np.int64) for b, k in zip(boxes, keep)],
+                self._prior(), rng)
+            losses["refine"] = self.cfg.refiner.weight * ref
+            losses["total"] = losses["total"] + losses["refine"]
+        return losses
+
+    def _prior(self) -> np.ndarray:
+        """``(C, 3)`` the classes' mean sizes (the resolved ``anchor_sizes``)."""
+        if self.cfg.anchor_sizes is None:
+            raise ConfigError("detector: the box refiner needs anchor_sizes (train fills them "
+                              "in from the labels' mean sizes)")
+        return np.asarray(self.cfg.anchor_sizes, np.float64).reshape(len(self.cfg.classes), 3)
 
     def fuse_for_inference(self) -> "PillarDetector":
         """Fold every batch norm that follows a convolution into it (eval mode; same outputs)."""
@@ -98,7 +124,10 @@ class PillarDetector(nn.Module):
     def predict(self, clouds: list[np.ndarray]) -> list[Boxes]:
         """Detections of each cloud (sensor frame), after per-class rotated BEV NMS."""
         out = []
-        for boxes, scores, cls in self.head.decode(self(clouds)):
+        dev = next(self.parameters()).device
+        if self.refiner is not None:
+            log_prior = torch.as_tensor(np.log(self._prior()), dtype=torch.float32, device=dev)
+        for i, (boxes, scores, cls) in enumerate(self.head.decode(self(clouds))):
             b = boxes.double().cpu().numpy()
             s = scores.float().cpu().numpy()
             c = cls.cpu().numpy()
@@ -106,5 +135,13 @@ class PillarDetector(nn.Module):
             b[:, 6] = wrap_yaw(b[:, 6])
             names = np.asarray(self.cfg.classes)[c] if len(c) else np.zeros(0, "<U10")
             keep = nms_bev(b, s, self.cfg.nms_iou, classes=names, max_out=self.cfg.max_detections)
-            out.append(Boxes(b[keep], names[keep], np.clip(s[keep], 0, 1), frame="sensor"))
+            b = b[keep]
+            if self.refiner is not None and len(b):
+                pts = torch.as_tensor(clouds[i][:, :3], dtype=torch.float32, device=dev)
+                ref = self.refiner.refine(pts, torch.as_tensor(b, dtype=torch.float32, device=dev),
+                                          torch.as_tensor(c[keep], device=dev), log_prior)
+                b = ref.double().cpu().numpy()
+                b[:, 3:6] = np.maximum(b[:, 3:6], 1e-2)
+                b[:, 6] = wrap_yaw(b[:, 6])
+            out.append(Boxes(b, names[keep], np.clip(s[keep], 0, 1), frame="sensor"))
         return out

@@ -107,11 +107,30 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
     raise ConfigError(f"{out_dir}: its checkpoint was {was}, not {now}; use a new --out folder")
 
 
+def _frozen_modules(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> list:
+    """The first-stage modules ``cfg.frozen`` names, their parameters set not to train."""
+    bad = sorted(set(cfg.frozen) - {"encoder", "backbone", "head"})
+    if bad:
+        raise ConfigError(f"frozen: unknown part(s) {', '.join(bad)}; known: encoder, backbone, head")
+    if cfg.frozen and init is None:
+        raise ConfigError("frozen: needs --init-from (frozen weights would stay random)")
+    if len(set(cfg.frozen)) == 3 and model.refiner is None:
+        raise ConfigError("frozen: the whole first stage is frozen and there is no second stage "
+                          "(detector.refiner.enabled) to train")
+    mods = [getattr(model, name) for name in dict.fromkeys(cfg.frozen)]
+    for m in mods:
+        m.requires_grad_(False)
+    return mods
+
+
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
     """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s but
     for ``anchor_sizes``: the per-class mean sizes are a statistic of the training labels, not a
-    weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels."""
+    weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels.
+    A model without a second stage may start one that has it (the refiner starts fresh)."""
     saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
+    if not saved.refiner.enabled and cfg.detector.refiner.enabled:
+        saved = replace(saved, refiner=cfg.detector.refiner)
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
         theirs = config_to_dict(replace(cfg, detector=saved))["detector"]
@@ -164,7 +183,9 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
 
     torch.manual_seed(cfg.seed)
     model = PillarDetector(cfg.detector).to(dev)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    frozen = _frozen_modules(model, cfg, init)
+    params = [p for n, p in model.named_parameters() if n.split(".")[0] not in cfg.frozen]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps = math.ceil(len(prepared) / cfg.batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps,
                                                 pct_start=0.4, div_factor=10.0)
@@ -182,7 +203,9 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         start, history = int(state["epoch"]), list(state["history"])
     elif init is not None:
         weights = _initial_weights(init, cfg, dev)
-        model.load_state_dict(weights)
+        fresh = {k: v for k, v in model.state_dict().items()  # a refiner added to the model
+                 if k.startswith("refiner.") and k not in weights}
+        model.load_state_dict({**weights, **fresh})
         digest = weights_digest(weights)
     save_config(cfg, out_dir / "config.yaml")
 
@@ -191,6 +214,8 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
         rng = np.random.default_rng([cfg.seed, epoch])
         torch.manual_seed(cfg.seed * 1000 + epoch)
         model.train()
+        for m in frozen:
+            m.eval()
         batches = _batches(len(prepared), cfg.batch_size, rng)
         bar = _bar(len(prepared), f"epoch {epoch + 1}/{cfg.epochs}", progress)
         sums, frames, t0 = {}, 0, time.perf_counter()
@@ -201,10 +226,10 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
                 cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng, g)
                 clouds.append(crop_points(cloud, grid, None))
                 boxes.append(crop_boxes(b, grid, None))
-            losses = model.loss(clouds, boxes)
+            losses = model.loss(clouds, boxes, first_stage=len(frozen) < 3)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             sched.step()
             frames += len(idx)

@@ -1,0 +1,187 @@
+"""Second stage: point-based box refinement (the RoI stage of the paper's two-stage detectors).
+
+Both detectors of Sec. 4.1, PointRCNN and PV-RCNN, refine each first-stage proposal from the
+raw points around it; the built-in pillar detectors regress the box from a 0.64 m bird's-eye-view
+cell instead, and their sizes stay at the class mean (measured: predicted vehicle length std
+0.06 m against 0.45 m in the labels, even on the training frames and within 15 m, where the
+points' extent correlates 0.95 with the length; ``benchmarks/results/detection.md``, session 16).
+This stage gives them what the paper's detectors have:
+
+1. :func:`roi_points`: the points inside each box enlarged by ``margin`` on every side, in the
+   box's frame (along the heading, across it, up), at most ``points`` per box;
+2. :class:`BoxRefiner`: a PointNet (shared MLP, masked max-pool) over them, with the box's log
+   size relative to the class mean, its class, range and point count, regresses the residuals
+   ``[du / d, dv / d, dz / h, log l'/l, log w'/w, log h'/h, dyaw]`` in the box's frame
+   (``d`` the box's BEV diagonal; ``dyaw`` modulo pi, so the heading direction stays the first
+   stage's);
+3. training needs no first-stage output: :func:`jitter_proposals` perturbs the training labels
+   the way first-stage boxes err (centre, class-mean size, yaw), so the stage trains beside the
+   first one in the same loop and re-trains with it on pseudo-labels (Sec. 3.4).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import RefinerConfig
+
+#: regression outputs per box
+N_OUT = 7
+
+
+def _canonical(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """``(P, N, 3)`` ``points (N, 3)`` in the frame of each of ``boxes (P, 7)``."""
+    d = points[None, :, :3] - boxes[:, None, :3]
+    c, s = torch.cos(boxes[:, 6])[:, None], torch.sin(boxes[:, 6])[:, None]
+    u = c * d[..., 0] + s * d[..., 1]
+    v = -s * d[..., 0] + c * d[..., 1]
+    return torch.stack([u, v, d[..., 2]], -1)
+
+
+def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
+               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The points of ``points (N, 3+)`` inside each of ``boxes (P, 7)`` enlarged by ``margin`` m
+    on every side, in the box frame: ``(P, k, 3)`` coordinates and a ``(P, k)`` validity mask.
+    A box with more than ``k`` points keeps a random ``k`` of them (``generator`` fixes which)."""
+    p = boxes.shape[0]
+    if p == 0 or points.shape[0] == 0:
+        return points.new_zeros(p, k, 3), torch.zeros(p, k, dtype=torch.bool, device=points.device)
+    loc = _canonical(points[:, :3], boxes)  # (P, N, 3)
+    half = boxes[:, None, 3:6] / 2 + margin
+    inside = (loc.abs() <= half).all(-1)  # (P, N)
+    key = torch.rand(inside.shape, generator=generator, device=points.device)
+    key = torch.where(inside, key, torch.full_like(key, -1.0))
+    kk = min(k, points.shape[0])
+    top, idx = key.topk(kk, dim=1)
+    sel = loc.gather(1, idx[..., None].expand(-1, -1, 3))
+    valid = top >= 0
+    if kk < k:
+        sel = torch.cat([sel, sel.new_zeros(p, k - kk, 3)], 1)
+        valid = torch.cat([valid, valid.new_zeros(p, k - kk)], 1)
+    return sel * valid[..., None], valid
+
+
+def encode_targets(proposals: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """``(P, 7)`` residuals that take ``proposals (P, 7)`` to ``boxes (P, 7)`` (module doc)."""
+    d = boxes[:, :3] - proposals[:, :3]
+    c, s = torch.cos(proposals[:, 6]), torch.sin(proposals[:, 6])
+    diag = torch.linalg.norm(proposals[:, 3:5], dim=1)
+    du = (c * d[:, 0] + s * d[:, 1]) / diag
+    dv = (-s * d[:, 0] + c * d[:, 1]) / diag
+    dz = d[:, 2] / proposals[:, 5]
+    size = torch.log(boxes[:, 3:6] / proposals[:, 3:6])
+    dyaw = torch.remainder(boxes[:, 6] - proposals[:, 6] + math.pi / 2, math.pi) - math.pi / 2
+    return torch.cat([du[:, None], dv[:, None], dz[:, None], size, dyaw[:, None]], 1)
+
+
+def decode(proposals: torch.Tensor, res: torch.Tensor) -> torch.Tensor:
+    """The boxes ``res (P, 7)`` residuals make of ``proposals (P, 7)`` (inverse of
+    :func:`encode_targets`)."""
+    c, s = torch.cos(proposals[:, 6]), torch.sin(proposals[:, 6])
+    diag = torch.linalg.norm(proposals[:, 3:5], dim=1)
+    du, dv = res[:, 0] * diag, res[:, 1] * diag
+    x = proposals[:, 0] + c * du - s * dv
+    y = proposals[:, 1] + s * du + c * dv
+    z = proposals[:, 2] + res[:, 2] * proposals[:, 5]
+    lwh = proposals[:, 3:6] * torch.exp(res[:, 3:6].clamp(-1.0, 1.0))
+    yaw = proposals[:, 6] + res[:, 6]
+    return torch.cat([x[:, None], y[:, None], z[:, None], lwh, yaw[:, None]], 1)
+
+
+def jitter_proposals(boxes: np.ndarray, cls: np.ndarray, prior: np.ndarray, n: int,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` first-stage-like proposals per box of ``boxes (B, 7)`` with class indices ``cls``:
+    the centre moved by N(0, 10 %) of the box's length / width along / across its heading and
+    N(0, 10 %) of its height up, the yaw by N(0, 0.1 rad) (flipped by pi with probability 0.1),
+    and the size either the class mean ``prior (C, 3)`` or the box's own, each times
+    exp(N(0, 0.1)) (a first stage that predicts the class mean, or one that measures).
+    Returns the proposals ``(B n, 7)`` and the index of their box ``(B n,)``."""
+    idx = np.repeat(np.arange(len(boxes)), n)
+    b = boxes[idx]
+    m = len(b)
+    yaw = b[:, 6]
+    du = rng.normal(0, 0.1, m) * b[:, 3]
+    dv = rng.normal(0, 0.1, m) * b[:, 4]
+    out = b.copy()
+    out[:, 0] += np.cos(yaw) * du - np.sin(yaw) * dv
+    out[:, 1] += np.sin(yaw) * du + np.cos(yaw) * dv
+    out[:, 2] += rng.normal(0, 0.1, m) * b[:, 5]
+    base = np.where(rng.random(m)[:, None] < 0.5, prior[cls[idx]], b[:, 3:6])
+    out[:, 3:6] = base * np.exp(rng.normal(0, 0.1, (m, 3)))
+    out[:, 6] = yaw + rng.normal(0, 0.1, m) + np.where(rng.random(m) < 0.1, np.pi, 0.0)
+    return out, idx
+
+
+class BoxRefiner(nn.Module):
+    """Boxes and their points -> refined boxes (module doc). Class-conditioned, one network."""
+
+    def __init__(self, cfg: RefinerConfig, num_classes: int):
+        super().__init__()
+        self.cfg = cfg
+        self.num_classes = num_classes
+        c = cfg.channels
+        self.point_mlp = nn.Sequential(nn.Linear(6, c), nn.ReLU(inplace=True),
+                                       nn.Linear(c, 2 * c), nn.ReLU(inplace=True))
+        self.box_mlp = nn.Sequential(nn.Linear(2 * c + 5 + num_classes, 2 * c), nn.ReLU(inplace=True),
+                                     nn.Linear(2 * c, 2 * c), nn.ReLU(inplace=True),
+                                     nn.Linear(2 * c, N_OUT))
+        nn.init.zeros_(self.box_mlp[-1].weight)  # starts as the identity: residuals 0
+        nn.init.zeros_(self.box_mlp[-1].bias)
+
+    def forward(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
+                log_prior: torch.Tensor, generator: torch.Generator | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P, 7)`` residuals of ``boxes (P, 7)`` (classes ``cls (P,)``) from one cloud's
+        ``points (N, 3+)``, and ``(P,)`` whether a box has any point; ``log_prior (C, 3)`` the
+        classes' log mean sizes."""
+        cfg = self.cfg
+        loc, valid = roi_points(points, boxes, cfg.margin, cfg.points, generator)
+        half = boxes[:, None, 3:6] / 2 + cfg.margin
+        feat = torch.cat([loc, loc / half], -1)  # (P, K, 6)
+        f = self.point_mlp(feat)
+        f = torch.where(valid[..., None], f, torch.zeros_like(f)).amax(1)  # (P, 2C), ReLU >= 0
+        n = valid.sum(1, keepdim=True).float()
+        rng = torch.linalg.norm(boxes[:, :2], dim=1, keepdim=True)
+        onehot = torch.nn.functional.one_hot(cls, self.num_classes).to(f.dtype)
+        g = torch.cat([f, torch.log(boxes[:, 3:6]) - log_prior[cls], torch.log1p(n) / 5.0,
+                       rng / 50.0, onehot], 1)
+        return self.box_mlp(g), valid.any(1)
+
+    def loss(self, clouds: list[torch.Tensor], boxes: list[np.ndarray], cls: list[np.ndarray],
+             prior: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+        """Smooth-L1 residual loss of jittered proposals of the training boxes (per cloud:
+        ``boxes (B, 7)`` sensor frame, class indices ``cls (B,)``), mean over proposals with
+        at least one point."""
+        dev = clouds[0].device if clouds else torch.device("cpu")
+        log_prior = torch.as_tensor(np.log(prior), dtype=torch.float32, device=dev)
+        total, count = torch.zeros((), device=dev), 0
+        for pts, b, c in zip(clouds, boxes, cls):
+            if not len(b):
+                continue
+            props, idx = jitter_proposals(b, c, prior, self.cfg.proposals, rng)
+            props_t = torch.as_tensor(props, dtype=torch.float32, device=dev)
+            target = encode_targets(props_t, torch.as_tensor(b[idx], dtype=torch.float32, device=dev))
+            cls_t = torch.as_tensor(c[idx], dtype=torch.long, device=dev)
+            res, has = self(pts, props_t, cls_t, log_prior)
+            if not bool(has.any()):
+                continue
+            err = torch.nn.functional.smooth_l1_loss(res[has], target[has], reduction="none",
+                                                     beta=1.0 / 9.0)
+            total = total + err.sum()
+            count += int(has.sum())
+        return total / max(count, 1)
+
+    @torch.no_grad()
+    def refine(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
+               log_prior: torch.Tensor) -> torch.Tensor:
+        """``boxes (P, 7)`` refined from ``points``; boxes without a point are kept as they are.
+        Deterministic (a fixed generator picks the points of crowded boxes)."""
+        if boxes.shape[0] == 0:
+            return boxes
+        gen = torch.Generator(device=points.device).manual_seed(0)
+        res, has = self(points, boxes, cls, log_prior, gen)
+        return torch.where(has[:, None], decode(boxes, res), boxes)

@@ -1,0 +1,171 @@
+"""The second, point-based stage: geometry of its inputs and targets, that it learns sizes the
+first stage cannot, and how it trains beside (or after) the first stage."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import tiny_config
+from fast3d.detection import load_detector, train_detector
+from fast3d.detection.box_refiner import (BoxRefiner, decode, encode_targets, jitter_proposals,
+                                          roi_points)
+from fast3d.detection.checkpoint import load_checkpoint
+from fast3d.detection.config import RefinerConfig
+from fast3d.errors import ConfigError
+from synthetic import box_surface_points, make_samples
+
+
+def _boxes(rng, n):
+    b = np.column_stack([rng.uniform(5, 30, n), rng.uniform(-10, 10, n), rng.uniform(-1, 0, n),
+                         rng.uniform(3, 5, n), rng.uniform(1.5, 2.2, n), rng.uniform(1.3, 1.9, n),
+                         rng.uniform(-math.pi, math.pi, n)])
+    return torch.as_tensor(b, dtype=torch.float32)
+
+
+def test_targets_decode_back_to_the_boxes_and_keep_the_heading_direction():
+    rng = np.random.default_rng(0)
+    a, b = _boxes(rng, 50), _boxes(rng, 50)
+    b[:, :2] = a[:, :2] + torch.as_tensor(rng.normal(0, 0.5, (50, 2)), dtype=torch.float32)
+    back = decode(a, encode_targets(a, b))
+    assert torch.allclose(back[:, :6], b[:, :6], atol=1e-4)
+    # the yaw comes back modulo pi, next to the proposal's (its direction is the first stage's)
+    d = torch.remainder(back[:, 6] - b[:, 6] + math.pi / 2, math.pi) - math.pi / 2
+    assert torch.allclose(d, torch.zeros(50), atol=1e-4)
+    assert (torch.abs(back[:, 6] - a[:, 6]) <= math.pi / 2 + 1e-5).all()
+    flipped = b.clone()
+    flipped[:, 6] += math.pi
+    assert torch.allclose(encode_targets(a, flipped), encode_targets(a, b), atol=1e-4)
+
+
+def test_roi_points_are_the_enlarged_boxs_points_in_its_frame():
+    box = torch.tensor([[10.0, 2.0, -1.0, 4.0, 2.0, 1.5, math.pi / 2]])
+    # in the box frame: along the heading (world +y) and across it (world -x)
+    pts = torch.tensor([[10.0, 3.5, -1.0],    # 1.5 m along: inside
+                        [9.0, 2.0, -1.0],     # 1.0 m across (left of heading +y is -x): +1.0
+                        [10.0, 4.2, -1.0],    # 2.2 m along: inside only with the 0.3 m margin
+                        [10.0, 4.4, -1.0],    # 2.4 m: outside
+                        [10.0, 2.0, 0.5]])    # 1.5 m up: outside (0.75 + 0.3)
+    loc, valid = roi_points(pts, box, margin=0.3, k=8)
+    got = loc[0][valid[0]]
+    assert valid.sum() == 3
+    expect = torch.tensor([[1.5, 0.0, 0.0], [0.0, 1.0, 0.0], [2.2, 0.0, 0.0]])
+    for e in expect:
+        assert torch.isclose(got, e, atol=1e-5).all(1).any()
+    assert (loc[0][~valid[0]] == 0).all()
+    # at most k points, chosen the same way under the same generator
+    many = torch.cat([pts[:1]] * 20)
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    l1, v1 = roi_points(many, box, 0.3, 5, g())
+    l2, v2 = roi_points(many, box, 0.3, 5, g())
+    assert v1.sum() == 5 and torch.equal(l1, l2) and torch.equal(v1, v2)
+    # no points or no boxes: empty, not an error
+    _, v = roi_points(pts[:0], box, 0.3, 4)
+    assert v.shape == (1, 4) and not v.any()
+    assert roi_points(pts, box[:0], 0.3, 4)[0].shape == (0, 4, 3)
+
+
+def test_jittered_proposals_scatter_around_their_boxes():
+    rng = np.random.default_rng(1)
+    boxes = _boxes(rng, 200).numpy().astype(np.float64)
+    boxes[:, 3] = 6.0  # far from the class mean
+    cls = np.zeros(200, np.int64)
+    prior = np.array([[3.9, 1.6, 1.5]])
+    props, idx = jitter_proposals(boxes, cls, prior, 3, rng)
+    assert props.shape == (600, 7) and (idx == np.repeat(np.arange(200), 3)).all()
+    err = np.linalg.norm(props[:, :2] - boxes[idx, :2], axis=1)
+    assert 0.1 < np.median(err) < 1.0
+    at_prior = np.abs(np.log(props[:, 3] / prior[0, 0])) < 0.22
+    assert 0.3 < at_prior.mean() < 0.9  # about half start from the class mean
+
+
+def _surface_scene(rng, n=8):
+    """``n`` (<= 8) vehicle-like boxes of varied size 8 m apart, each with points on its sides
+    and top."""
+    boxes = _boxes(rng, n).numpy().astype(np.float64)
+    boxes[:, 0] = 8.0 + 8.0 * (np.arange(n) % 4)
+    boxes[:, 1] = -4.0 + 8.0 * (np.arange(n) // 4)
+    pts = np.concatenate([box_surface_points(b, rng, 150) for b in boxes])
+    return torch.as_tensor(pts), boxes
+
+
+STEPS = 400
+
+
+def test_the_refiner_learns_the_sizes_a_class_mean_misses():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    cfg = RefinerConfig(enabled=True, points=64, channels=32, proposals=2)
+    net = BoxRefiner(cfg, num_classes=1)
+    prior = np.array([[4.0, 1.85, 1.6]])
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(STEPS):
+        pts, boxes = _surface_scene(rng)
+        loss = net.loss([pts], [boxes], [np.zeros(8, np.int64)], prior, rng)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test = np.random.default_rng(99)
+    outs, trues, props_l = [], [], []
+    for _ in range(5):
+        pts, boxes = _surface_scene(test)
+        props = torch.as_tensor(boxes, dtype=torch.float32).clone()
+        props[:, 3:6] = torch.as_tensor(prior[0], dtype=torch.float32)  # a first stage at the mean
+        outs.append(net.refine(pts.float(), props, torch.zeros(8, dtype=torch.long),
+                               torch.as_tensor(np.log(prior), dtype=torch.float32))[:, 3])
+        trues.append(torch.as_tensor(boxes[:, 3], dtype=torch.float32))
+        props_l.append(props[:, 3])
+    out_l, true_l, prop_l = torch.cat(outs), torch.cat(trues), torch.cat(props_l)
+    before = (prop_l - true_l).abs().mean()
+    after = (out_l - true_l).abs().mean()
+    assert after < 0.5 * before
+    assert np.corrcoef(out_l.numpy(), true_l.numpy())[0, 1] > 0.8
+    # a box without a point is returned as it came
+    far = props[:1].clone()
+    far[0, 0] = 200.0
+    assert torch.equal(net.refine(pts.float(), far, torch.zeros(1, dtype=torch.long),
+                                  torch.zeros(1, 3)), far)
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return make_samples(8)
+
+
+def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, samples):
+    cfg = tiny_config("center", epochs=1)
+    two = replace(cfg, detector=replace(cfg.detector, refiner=RefinerConfig(enabled=True, points=32,
+                                                                          channels=16)))
+    run = train_detector(samples, two, tmp_path / "two", progress=False)
+    hist = load_checkpoint(run)["history"][0]
+    assert {"heatmap", "refine", "total"} <= set(hist) and hist["refine"] > 0
+    det = load_detector(run, device="cpu")
+    assert det.model.refiner is not None
+    out = det.detect([samples[0][0]])
+    assert len(out) == 1 and np.isfinite(out[0].boxes).all()
+    # a one-stage model gains a second stage; the frozen first stage keeps its weights exactly
+    one = train_detector(samples, cfg, tmp_path / "one", progress=False)
+    frozen = replace(two, frozen=("encoder", "backbone", "head"))
+    added = train_detector(samples, frozen, tmp_path / "added", progress=False, init_from=one)
+    w0, w1 = load_checkpoint(one)["model"], load_checkpoint(added)["model"]
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)  # weights and batch-norm statistics
+    new = [k for k in w1 if k.startswith("refiner.")]
+    assert new and not any(torch.count_nonzero(w1[k]) == 0 for k in new if k.endswith("0.weight"))
+    assert set(load_checkpoint(added)["history"][0]) >= {"refine", "total"}
+    assert "heatmap" not in load_checkpoint(added)["history"][0]  # the first stage did not run
+
+
+def test_frozen_parts_are_checked(tmp_path, samples):
+    cfg = tiny_config("center", epochs=1)
+    with pytest.raises(ConfigError, match="unknown part"):
+        train_detector(samples, replace(cfg, frozen=("neck",)), tmp_path / "a", progress=False)
+    with pytest.raises(ConfigError, match="needs --init-from"):
+        train_detector(samples, replace(cfg, frozen=("head",)), tmp_path / "b", progress=False)
+    one = train_detector(samples, cfg, tmp_path / "one", progress=False)
+    with pytest.raises(ConfigError, match="no second stage"):
+        train_detector(samples, replace(cfg, frozen=("encoder", "backbone", "head")),
+                       tmp_path / "c", progress=False, init_from=one)
