@@ -92,6 +92,11 @@ class RefinerConfig:
     """jittered proposals per training box and frame."""
     weight: float = 1.0
     """weight of its loss in the training total."""
+    classes: tuple[str, ...] = ("Vehicle", "Cyclist")
+    """classes whose detections are refined (it trains on every class). Measured on the 960-frame
+    source model, kitti-like val (session 16): Vehicle AP_3D@0.7 64.6 -> 77.7 (raw scores), but
+    Pedestrian AP_3D@0.5 dropped 54.9 -> 25.8: a pedestrian's points do not fix its heading
+    (yaw error 27 deg mean abs after refinement), so pedestrians keep the first stage's box."""
 
 
 @dataclass(frozen=True)

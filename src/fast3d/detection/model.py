@@ -136,12 +136,15 @@ class PillarDetector(nn.Module):
             names = np.asarray(self.cfg.classes)[c] if len(c) else np.zeros(0, "<U10")
             keep = nms_bev(b, s, self.cfg.nms_iou, classes=names, max_out=self.cfg.max_detections)
             b = b[keep]
-            if self.refiner is not None and len(b):
+            sel = np.isin(names[keep], self.cfg.refiner.classes) if self.refiner is not None else []
+            if np.any(sel):
                 pts = torch.as_tensor(clouds[i][:, :3], dtype=torch.float32, device=dev)
-                ref = self.refiner.refine(pts, torch.as_tensor(b, dtype=torch.float32, device=dev),
-                                          torch.as_tensor(c[keep], device=dev), log_prior)
-                b = ref.double().cpu().numpy()
-                b[:, 3:6] = np.maximum(b[:, 3:6], 1e-2)
-                b[:, 6] = wrap_yaw(b[:, 6])
+                ref = self.refiner.refine(
+                    pts, torch.as_tensor(b[sel], dtype=torch.float32, device=dev),
+                    torch.as_tensor(c[keep][sel], device=dev), log_prior).double().cpu().numpy()
+                ref[:, 3:6] = np.maximum(ref[:, 3:6], 1e-2)
+                ref[:, 6] = wrap_yaw(ref[:, 6])
+                b = b.copy()
+                b[sel] = ref
             out.append(Boxes(b, names[keep], np.clip(s[keep], 0, 1), frame="sensor"))
         return out

@@ -191,9 +191,11 @@ def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
     """The source model's resolved config with the self-training schedule (Sec. 4.1): the
     detector itself is left exactly as it was; with ``refit_size_prior`` the center head's
     per-class size prior is cleared, so that the training resolves it from the pseudo-labels' class means
-    (:attr:`~fast3d.self_training.config.SelfTrainingConfig.refit_size_prior`)."""
+    (:attr:`~fast3d.self_training.config.SelfTrainingConfig.refit_size_prior`). The whole
+    detector re-trains (Sec. 3.4), also where the source model's second stage was added with
+    a frozen first stage (``TrainConfig.frozen``)."""
     from ..detection.checkpoint import read_run_config
-    cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed)
+    cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed, frozen=())
     if refit_size_prior and cfg.detector.head == "center":
         # (the anchor head's centre and height offsets are in units of its anchor sizes, so a
         # refit would move the boxes its weights decode; not measured, left as it was)
