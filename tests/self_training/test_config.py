@@ -78,3 +78,13 @@ def test_an_imported_sn_model_needs_sn_on():
     with pytest.raises(ConfigError, match="exactly one entry"):
         RunConfig(statistical_normalization=True, statistical_normalization_model="/x",
                   detector_heads=("center", "anchor"))
+
+
+def test_detector_preset_is_a_preset_name_or_a_training_yaml(tmp_path):
+    from fast3d.detection import load_config
+    with pytest.raises(ConfigError, match="detector_preset 'huge'.*neither"):
+        RunConfig(detector_preset="huge")
+    path = tmp_path / "two_stage.yaml"
+    path.write_text("preset: quick\ndetector: {refiner: {enabled: true}}\n")
+    cfg = RunConfig(detector_preset=str(path))  # accepted: the run trains with it
+    assert load_config(cfg.detector_preset).detector.refiner.enabled

@@ -15,6 +15,7 @@ Frozen dataclasses with a docstring and a unit for every field; presets are Pyth
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
 from ..config_io import config_from_dict, config_to_dict  # noqa: F401  (re-exported)
@@ -180,7 +181,10 @@ class RunConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     """the simulated source and target data"""
     detector_preset: str = "quick"
-    """training preset of :mod:`fast3d.detection` for the source and FS models"""
+    """training preset of :mod:`fast3d.detection` for the source and FS models: a preset name
+    (``quick``, ``full``) or a ``fast3d train --config`` YAML file (e.g. one that turns on the
+    second stage, ``detector: {refiner: {enabled: true}}``); its head is replaced by each of
+    ``detector_heads``"""
     detector_heads: tuple[str, ...] = ("center",)
     """built-in detectors run (``center``: CenterPoint-style, ``anchor``: PointPillars-style)"""
     source_epochs: int | None = None
@@ -248,6 +252,10 @@ class RunConfig:
             raise ConfigError("run: source_model / fully_supervised_model / "
                               "statistical_normalization_model need exactly one entry in "
                               "detector_heads")
+        from ..detection.config import PRESETS as DETECTOR_PRESETS
+        if self.detector_preset not in DETECTOR_PRESETS and not Path(self.detector_preset).is_file():
+            raise ConfigError(f"run: detector_preset {self.detector_preset!r} is neither a "
+                              f"detection preset ({sorted(DETECTOR_PRESETS)}) nor a YAML file")
         if self.statistical_normalization_model and not self.statistical_normalization:
             raise ConfigError("run: statistical_normalization_model needs "
                               "statistical_normalization: true")

@@ -161,8 +161,8 @@ class Run:
 
     # ------------------------------------------------------------------ model steps
     def train_cfg(self, head: str):
-        from ..detection import PRESETS, with_head
-        cfg = with_head(PRESETS[self.cfg.detector_preset], head)
+        from ..detection import load_config, with_head
+        cfg = with_head(load_config(self.cfg.detector_preset), head)
         if self.cfg.source_epochs is not None:
             cfg = replace(cfg, epochs=self.cfg.source_epochs)
         return replace(cfg, seed=self.cfg.seed)
