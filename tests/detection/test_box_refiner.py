@@ -12,11 +12,12 @@ import torch
 
 from conftest import tiny_config
 from fast3d.detection import load_detector, train_detector
-from fast3d.detection.box_refiner import (BoxRefiner, decode, encode_targets, jitter_proposals,
-                                          roi_points)
+from fast3d.detection.box_refiner import (BoxRefiner, background_proposals, decode,
+                                          encode_targets, jitter_proposals, roi_points)
 from fast3d.detection.checkpoint import load_checkpoint
 from fast3d.detection.config import RefinerConfig
 from fast3d.errors import ConfigError
+from fast3d.geometry import iou_bev, iou_pairs
 from synthetic import box_surface_points, make_samples
 
 
@@ -116,7 +117,7 @@ def test_the_refiner_learns_the_sizes_a_class_mean_misses():
         props = torch.as_tensor(boxes, dtype=torch.float32).clone()
         props[:, 3:6] = torch.as_tensor(prior[0], dtype=torch.float32)  # a first stage at the mean
         outs.append(net.refine(pts.float(), props, torch.zeros(8, dtype=torch.long),
-                               torch.as_tensor(np.log(prior), dtype=torch.float32))[:, 3])
+                               torch.as_tensor(np.log(prior), dtype=torch.float32))[0][:, 3])
         trues.append(torch.as_tensor(boxes[:, 3], dtype=torch.float32))
         props_l.append(props[:, 3])
     out_l, true_l, prop_l = torch.cat(outs), torch.cat(trues), torch.cat(props_l)
@@ -128,7 +129,48 @@ def test_the_refiner_learns_the_sizes_a_class_mean_misses():
     far = props[:1].clone()
     far[0, 0] = 200.0
     assert torch.equal(net.refine(pts.float(), far, torch.zeros(1, dtype=torch.long),
-                                  torch.zeros(1, 3)), far)
+                                  torch.zeros(1, 3))[0], far)
+
+
+def test_the_iou_score_ranks_the_boxes_that_fit_first_and_empty_boxes_last():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    cfg = RefinerConfig(enabled=True, points=64, channels=32, proposals=2, iou_score=True)
+    net = BoxRefiner(cfg, num_classes=1)
+    prior = np.array([[4.0, 1.85, 1.6]])
+    log_prior = torch.as_tensor(np.log(prior), dtype=torch.float32)
+
+    def scene(r):
+        pts, boxes = _surface_scene(r)
+        ground = np.column_stack([r.uniform(0, 40, 1500), r.uniform(-12, 12, 1500),
+                                  r.uniform(-1.5, -1.4, 1500)])
+        return torch.cat([pts.float(), torch.as_tensor(ground, dtype=torch.float32)]), boxes
+
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(STEPS):
+        pts, boxes = scene(rng)
+        loss = net.loss([pts], [boxes], [np.zeros(8, np.int64)], prior, rng)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test = np.random.default_rng(7)
+    q_obj, iou_obj, q_bg = [], [], []
+    for _ in range(5):
+        pts, boxes = scene(test)
+        props, idx = jitter_proposals(boxes, np.zeros(8, np.int64), prior, 4, test)
+        props[:, :2] += test.normal(0, 0.4, (len(props), 2))  # some far off, some close
+        ref, q = net.refine(pts, torch.as_tensor(props, dtype=torch.float32),
+                            torch.zeros(len(props), dtype=torch.long), log_prior)
+        q_obj.append(q.numpy())
+        iou_obj.append(iou_pairs(ref.double().numpy(), boxes[idx], "3d"))
+        bg, c = background_proposals(pts.numpy(), boxes, np.zeros(8, np.int64), prior, 40, test)
+        assert len(bg) >= 5 and iou_bev(bg, boxes).max() == 0
+        q_bg.append(net.refine(pts, torch.as_tensor(bg, dtype=torch.float32),
+                               torch.as_tensor(c), log_prior)[1].numpy())
+    q_obj, iou_obj, q_bg = map(np.concatenate, (q_obj, iou_obj, q_bg))
+    assert np.corrcoef(q_obj, iou_obj)[0, 1] > 0.4  # the better fit scores higher (0.59)
+    assert q_bg.mean() < 0.3 * q_obj.mean()  # no object: a low score
+    assert ((q_obj >= 0) & (q_obj <= 1)).all()
 
 
 @pytest.fixture(scope="module")
@@ -157,6 +199,16 @@ def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, sam
     assert new and not any(torch.count_nonzero(w1[k]) == 0 for k in new if k.endswith("0.weight"))
     assert set(load_checkpoint(added)["history"][0]) >= {"refine", "total"}
     assert "heatmap" not in load_checkpoint(added)["history"][0]  # the first stage did not run
+    # a second stage gains the IoU score: its refiner weights carry over, the score starts fresh
+    ref = replace(two.detector.refiner, iou_score=True)
+    scored = train_detector(samples, replace(frozen, detector=replace(two.detector, refiner=ref)),
+                            tmp_path / "scored", progress=False, init_from=run)
+    w2 = load_checkpoint(scored)["model"]
+    assert any(k.startswith("refiner.iou_mlp.") for k in w2)
+    assert all(torch.equal(w2[k], v) for k, v in load_checkpoint(run)["model"].items()
+               if not k.startswith("refiner."))
+    s = load_detector(scored, device="cpu").detect([samples[0][0]])[0].scores
+    assert len(s) and ((s >= 0) & (s <= 1)).all()
 
 
 def test_frozen_parts_are_checked(tmp_path, samples):

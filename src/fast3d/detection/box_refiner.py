@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..geometry import iou_bev, iou_pairs
 from .config import RefinerConfig
 
 #: regression outputs per box
@@ -116,6 +117,25 @@ def jitter_proposals(boxes: np.ndarray, cls: np.ndarray, prior: np.ndarray, n: i
     return out, idx
 
 
+def background_proposals(points: np.ndarray, boxes: np.ndarray, cls: np.ndarray,
+                         prior: np.ndarray, n: int, rng: np.random.Generator
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``n`` boxes of the class mean size of a random class of ``cls``, centred on random
+    points of ``points (N, 3)`` with a random yaw, that overlap none of ``boxes (B, 7)`` in BEV:
+    proposals without an object, for the IoU score (their target is 0). Returns the boxes
+    ``(M, 7)`` and their class indices ``(M,)``, ``M <= n``."""
+    if n == 0 or len(points) == 0 or len(cls) == 0:
+        return np.zeros((0, 7)), np.zeros(0, np.int64)
+    c = cls[rng.integers(0, len(cls), n)]
+    out = np.empty((n, 7))
+    out[:, :3] = points[rng.integers(0, len(points), n)]
+    out[:, 2] += prior[c, 2] / 2 - 0.2  # the point near the box's lower part, not its top
+    out[:, 3:6] = prior[c]
+    out[:, 6] = rng.uniform(-np.pi, np.pi, n)
+    free = iou_bev(out, boxes).max(1) == 0 if len(boxes) else np.ones(n, bool)
+    return out[free], c[free].astype(np.int64)
+
+
 class BoxRefiner(nn.Module):
     """Boxes and their points -> refined boxes (module doc). Class-conditioned, one network."""
 
@@ -131,6 +151,10 @@ class BoxRefiner(nn.Module):
                                      nn.Linear(2 * c, N_OUT))
         nn.init.zeros_(self.box_mlp[-1].weight)  # starts as the identity: residuals 0
         nn.init.zeros_(self.box_mlp[-1].bias)
+        self.iou_mlp = None
+        if cfg.iou_score:
+            self.iou_mlp = nn.Sequential(nn.Linear(2 * c + 5 + num_classes, 2 * c),
+                                         nn.ReLU(inplace=True), nn.Linear(2 * c, 1))
 
     def forward(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
                 log_prior: torch.Tensor, generator: torch.Generator | None = None
@@ -138,6 +162,13 @@ class BoxRefiner(nn.Module):
         """``(P, 7)`` residuals of ``boxes (P, 7)`` (classes ``cls (P,)``) from one cloud's
         ``points (N, 3+)``, and ``(P,)`` whether a box has any point; ``log_prior (C, 3)`` the
         classes' log mean sizes."""
+        g, has = self.features(points, boxes, cls, log_prior, generator)
+        return self.box_mlp(g), has
+
+    def features(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
+                 log_prior: torch.Tensor, generator: torch.Generator | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The per-box feature both outputs read, and whether a box has any point."""
         cfg = self.cfg
         loc, valid = roi_points(points, boxes, cfg.margin, cfg.points, generator)
         half = boxes[:, None, 3:6] / 2 + cfg.margin
@@ -149,7 +180,7 @@ class BoxRefiner(nn.Module):
         onehot = torch.nn.functional.one_hot(cls, self.num_classes).to(f.dtype)
         g = torch.cat([f, torch.log(boxes[:, 3:6]) - log_prior[cls], torch.log1p(n) / 5.0,
                        rng / 50.0, onehot], 1)
-        return self.box_mlp(g), valid.any(1)
+        return g, valid.any(1)
 
     def loss(self, clouds: list[torch.Tensor], boxes: list[np.ndarray], cls: list[np.ndarray],
              prior: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
@@ -166,22 +197,44 @@ class BoxRefiner(nn.Module):
             props_t = torch.as_tensor(props, dtype=torch.float32, device=dev)
             target = encode_targets(props_t, torch.as_tensor(b[idx], dtype=torch.float32, device=dev))
             cls_t = torch.as_tensor(c[idx], dtype=torch.long, device=dev)
-            res, has = self(pts, props_t, cls_t, log_prior)
+            g, has = self.features(pts, props_t, cls_t, log_prior)
             if not bool(has.any()):
                 continue
+            res = self.box_mlp(g)
             err = torch.nn.functional.smooth_l1_loss(res[has], target[has], reduction="none",
                                                      beta=1.0 / 9.0)
             total = total + err.sum()
+            if self.iou_mlp is not None:
+                # what the refined box is worth: its 3-D IoU with the object, PV-RCNN's target
+                # (IoU - 0.25) / 0.5 clipped to [0, 1]; background proposals (nothing within
+                # them) teach the score what no object looks like
+                bg, bg_cls = background_proposals(pts[:, :3].cpu().numpy(), b, c, prior,
+                                                  len(props), rng)
+                gb, hb = self.features(pts, torch.as_tensor(bg, dtype=torch.float32, device=dev),
+                                       torch.as_tensor(bg_cls, device=dev), log_prior)
+                refined = decode(props_t, res).detach()[has].double().cpu().numpy()
+                iou = iou_pairs(refined, b[idx][has.cpu().numpy()], "3d")
+                target_iou = np.concatenate([np.clip((iou - 0.25) / 0.5, 0.0, 1.0),
+                                             np.zeros(int(hb.sum()))])
+                logit = torch.cat([self.iou_mlp(g[has])[:, 0], self.iou_mlp(gb[hb])[:, 0]])
+                total = total + torch.nn.functional.binary_cross_entropy_with_logits(
+                    logit, torch.as_tensor(target_iou, dtype=logit.dtype, device=dev),
+                    reduction="sum")
             count += int(has.sum())
         return total / max(count, 1)
 
     @torch.no_grad()
     def refine(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
-               log_prior: torch.Tensor) -> torch.Tensor:
+               log_prior: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``boxes (P, 7)`` refined from ``points``; boxes without a point are kept as they are.
-        Deterministic (a fixed generator picks the points of crowded boxes)."""
+        With ``iou_score``, also each refined box's predicted 3-D IoU target in [0, 1] (0 for a
+        box without a point), else ``None``. Deterministic (a fixed generator picks the points
+        of crowded boxes)."""
         if boxes.shape[0] == 0:
-            return boxes
+            return boxes, (None if self.iou_mlp is None else boxes.new_zeros(0))
         gen = torch.Generator(device=points.device).manual_seed(0)
-        res, has = self(points, boxes, cls, log_prior, gen)
-        return torch.where(has[:, None], decode(boxes, res), boxes)
+        g, has = self.features(points, boxes, cls, log_prior, gen)
+        out = torch.where(has[:, None], decode(boxes, self.box_mlp(g)), boxes)
+        if self.iou_mlp is None:
+            return out, None
+        return out, torch.where(has, torch.sigmoid(self.iou_mlp(g)[:, 0]), torch.zeros_like(has, dtype=g.dtype))

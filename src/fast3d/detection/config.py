@@ -92,6 +92,12 @@ class RefinerConfig:
     """jittered proposals per training box and frame."""
     weight: float = 1.0
     """weight of its loss in the training total."""
+    iou_score: bool = False
+    """also predict each refined box's 3-D IoU with its object (PV-RCNN's IoU-guided score:
+    target (IoU - 0.25) / 0.5 clipped to [0, 1], trained on the jittered proposals and on as
+    many object-free boxes placed on random points) and score a refined detection by the
+    geometric mean of the first stage's score and that prediction, so that the boxes that fit
+    rank first at the strict IoU."""
     classes: tuple[str, ...] = ("Vehicle", "Cyclist")
     """classes whose detections are refined (it trains on every class). Measured on the 960-frame
     source model, kitti-like val (session 16): Vehicle AP_3D@0.7 64.6 -> 77.7 (raw scores), but

@@ -137,14 +137,18 @@ class PillarDetector(nn.Module):
             keep = nms_bev(b, s, self.cfg.nms_iou, classes=names, max_out=self.cfg.max_detections)
             b = b[keep]
             sel = np.isin(names[keep], self.cfg.refiner.classes) if self.refiner is not None else []
+            sk = np.clip(s[keep], 0, 1)
             if np.any(sel):
                 pts = torch.as_tensor(clouds[i][:, :3], dtype=torch.float32, device=dev)
-                ref = self.refiner.refine(
+                ref, quality = self.refiner.refine(
                     pts, torch.as_tensor(b[sel], dtype=torch.float32, device=dev),
-                    torch.as_tensor(c[keep][sel], device=dev), log_prior).double().cpu().numpy()
+                    torch.as_tensor(c[keep][sel], device=dev), log_prior)
+                ref = ref.double().cpu().numpy()
                 ref[:, 3:6] = np.maximum(ref[:, 3:6], 1e-2)
                 ref[:, 6] = wrap_yaw(ref[:, 6])
                 b = b.copy()
                 b[sel] = ref
-            out.append(Boxes(b, names[keep], np.clip(s[keep], 0, 1), frame="sensor"))
+                if quality is not None:  # RefinerConfig.iou_score
+                    sk[sel] = np.sqrt(sk[sel] * quality.double().cpu().numpy())
+            out.append(Boxes(b, names[keep], sk, frame="sensor"))
         return out

@@ -127,10 +127,17 @@ def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> di
     """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s but
     for ``anchor_sizes``: the per-class mean sizes are a statistic of the training labels, not a
     weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels.
-    A model without a second stage may start one that has it (the refiner starts fresh)."""
+    A model without a second stage may start one that has it (the refiner starts fresh), and a
+    second stage may gain the IoU score (``RefinerConfig.iou_score``, fresh) or change the
+    settings that hold no weight (refined classes, proposals, loss weight)."""
     saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
-    if not saved.refiner.enabled and cfg.detector.refiner.enabled:
-        saved = replace(saved, refiner=cfg.detector.refiner)
+    want = cfg.detector.refiner
+    if not saved.refiner.enabled and want.enabled:
+        saved = replace(saved, refiner=want)
+    elif saved.refiner.enabled and want.enabled and want.iou_score >= saved.refiner.iou_score and \
+            replace(saved.refiner, iou_score=want.iou_score, classes=want.classes,
+                    proposals=want.proposals, weight=want.weight) == want:
+        saved = replace(saved, refiner=want)
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
         theirs = config_to_dict(replace(cfg, detector=saved))["detector"]
