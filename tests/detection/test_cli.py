@@ -1,5 +1,7 @@
 """``fast3d train`` / ``fast3d calibrate`` / ``fast3d detect`` on a tiny simulated dataset, and their bad input."""
 
+from dataclasses import replace
+
 import pytest
 import yaml
 
@@ -59,6 +61,19 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "ft2"),
                  "--init-from", str(run), "--head", "anchor", "--threads", "1"]) == 2
     assert "center head" in capsys.readouterr().err
+    # a second stage the config enables is added to the model, then gains its IoU score
+    for name, refiner in (("two", {"enabled": True, "points": 16, "channels": 8}),
+                          ("scored", {"enabled": True, "points": 16, "channels": 8, "iou_score": True})):
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(yaml.safe_dump({"preset": "quick", "frozen": ["encoder", "backbone", "head"],
+                                        "detector": {"refiner": refiner}}))
+        assert main(["train", "--data", str(dataset), "--config", str(path), "--out",
+                     str(tmp_path / name), "--init-from", str(run), "--epochs", "1",
+                     "--threads", "1"]) == 0
+        run = tmp_path / name
+        got = read_run_config(run).detector
+        assert got.refiner.enabled and got.refiner.iou_score == (name == "scored")
+        assert replace(got, refiner=base.detector.refiner) == base.detector
 
 
 def test_bad_input_exits_2(tmp_path, dataset, capsys):

@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start from this trained run folder's model (fine-tuning), with a "
                              "fresh optimiser and schedule; its detector (architecture, anchors) "
                              "replaces the config's, the training settings stay the config's "
-                             "(a second stage the config enables and the model lacks is added)")
+                             "(a second stage the config enables is the config's: added to a "
+                             "model without one, or gaining its IoU score)")
     add_torch_arguments(parser)
     parser.add_argument("--no-resume", action="store_true",
                         help="start afresh even if the run folder holds a checkpoint")
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         if args.head and args.head != detector.head:
             raise ConfigError(f"--head {args.head}: the --init-from model {args.init_from} has "
                               f"the {detector.head} head")
-        if cfg.detector.refiner.enabled and not detector.refiner.enabled:
+        if cfg.detector.refiner.enabled:  # checked against the model's by the training
             detector = replace(detector, refiner=cfg.detector.refiner)
         cfg = replace(cfg, detector=detector)
     if args.epochs is not None:
