@@ -27,43 +27,46 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..geometry import iou_bev, iou_pairs
+from ..geometry import iou_bev, iou_pairs, point_indices_in_boxes
 from .config import RefinerConfig
 
 #: regression outputs per box
 N_OUT = 7
 
 
-def _canonical(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """``(P, N, 3)`` ``points (N, 3)`` in the frame of each of ``boxes (P, 7)``."""
-    d = points[None, :, :3] - boxes[:, None, :3]
-    c, s = torch.cos(boxes[:, 6])[:, None], torch.sin(boxes[:, 6])[:, None]
-    u = c * d[..., 0] + s * d[..., 1]
-    v = -s * d[..., 0] + c * d[..., 1]
-    return torch.stack([u, v, d[..., 2]], -1)
-
-
 def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The points of ``points (N, 3+)`` inside each of ``boxes (P, 7)`` enlarged by ``margin`` m
     on every side, in the box frame: ``(P, k, 3)`` coordinates and a ``(P, k)`` validity mask.
-    A box with more than ``k`` points keeps a random ``k`` of them (``generator`` fixes which)."""
-    p = boxes.shape[0]
+    A box with more than ``k`` points keeps a random ``k`` of them (``generator``, else torch's
+    global generator, fixes which).
+
+    Which points lie in which box is found by the compiled, x-sorted sweep of
+    :func:`fast3d.geometry.point_indices_in_boxes` on the CPU (measured on a 32,000-point front
+    view with 33 boxes: 16 ms against 79 ms for the dense ``(P, N)`` test in torch); only the
+    chosen points are moved into the box frame, on ``points``' device."""
+    p, dev = boxes.shape[0], points.device
+    loc = points.new_zeros(p, k, 3)
+    valid = torch.zeros(p, k, dtype=torch.bool, device=dev)
     if p == 0 or points.shape[0] == 0:
-        return points.new_zeros(p, k, 3), torch.zeros(p, k, dtype=torch.bool, device=points.device)
-    loc = _canonical(points[:, :3], boxes)  # (P, N, 3)
-    half = boxes[:, None, 3:6] / 2 + margin
-    inside = (loc.abs() <= half).all(-1)  # (P, N)
-    key = torch.rand(inside.shape, generator=generator, device=points.device)
-    key = torch.where(inside, key, torch.full_like(key, -1.0))
-    kk = min(k, points.shape[0])
-    top, idx = key.topk(kk, dim=1)
-    sel = loc.gather(1, idx[..., None].expand(-1, -1, 3))
-    valid = top >= 0
-    if kk < k:
-        sel = torch.cat([sel, sel.new_zeros(p, k - kk, 3)], 1)
-        valid = torch.cat([valid, valid.new_zeros(p, k - kk)], 1)
-    return sel * valid[..., None], valid
+        return loc, valid
+    indptr, indices = point_indices_in_boxes(points[:, :3].detach().cpu().numpy(),
+                                             boxes.detach().cpu().double().numpy(), margin)
+    counts = np.diff(indptr)
+    box_of = np.repeat(np.arange(p), counts)
+    seed = int(torch.randint(2 ** 62, (1,), generator=generator))
+    order = np.lexsort((np.random.default_rng(seed).random(len(indices)), box_of))
+    rank = np.arange(len(indices)) - indptr[box_of]  # box_of[order] == box_of: sorted by box
+    keep = rank < k
+    idx = torch.as_tensor(indices[order][keep], device=dev)
+    bi = torch.as_tensor(box_of[keep], device=dev)
+    slot = torch.as_tensor(rank[keep], device=dev)
+    b = boxes[bi]
+    d = points[idx, :3] - b[:, :3]
+    c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
+    loc[bi, slot] = torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+    valid[bi, slot] = True
+    return loc, valid
 
 
 def encode_targets(proposals: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
