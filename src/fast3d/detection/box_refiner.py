@@ -154,8 +154,14 @@ class BoxRefiner(nn.Module):
                                      nn.Linear(2 * c, N_OUT))
         nn.init.zeros_(self.box_mlp[-1].weight)  # starts as the identity: residuals 0
         nn.init.zeros_(self.box_mlp[-1].bias)
-        self.iou_mlp = None
+        self.iou_point_mlp = self.iou_mlp = None
         if cfg.iou_score:
+            # its own point network: trained through the box branch's, the score cost 3.9 of
+            # 82.8 % vehicles matched at IoU 0.7 (kitti-like val, session 17); reading that
+            # one's features detached, it learned too little (correlation with the IoU 0.28
+            # against 0.59 in tests/detection/test_box_refiner.py)
+            self.iou_point_mlp = nn.Sequential(nn.Linear(6, c), nn.ReLU(inplace=True),
+                                               nn.Linear(c, 2 * c), nn.ReLU(inplace=True))
             self.iou_mlp = nn.Sequential(nn.Linear(2 * c + 5 + num_classes, 2 * c),
                                          nn.ReLU(inplace=True), nn.Linear(2 * c, 1))
 
@@ -165,25 +171,29 @@ class BoxRefiner(nn.Module):
         """``(P, 7)`` residuals of ``boxes (P, 7)`` (classes ``cls (P,)``) from one cloud's
         ``points (N, 3+)``, and ``(P,)`` whether a box has any point; ``log_prior (C, 3)`` the
         classes' log mean sizes."""
-        g, has = self.features(points, boxes, cls, log_prior, generator)
+        (g,), has = self.features(points, boxes, cls, log_prior, generator)
         return self.box_mlp(g), has
 
     def features(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
-                 log_prior: torch.Tensor, generator: torch.Generator | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The per-box feature both outputs read, and whether a box has any point."""
+                 log_prior: torch.Tensor, generator: torch.Generator | None = None,
+                 branches: tuple[str, ...] = ("box",)) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The per-box features of each of ``branches`` (``box``: the residuals' point network,
+        ``score``: the IoU score's) from the same points, and whether a box has any point."""
         cfg = self.cfg
         loc, valid = roi_points(points, boxes, cfg.margin, cfg.points, generator)
         half = boxes[:, None, 3:6] / 2 + cfg.margin
         feat = torch.cat([loc, loc / half], -1)  # (P, K, 6)
-        f = self.point_mlp(feat)
-        f = torch.where(valid[..., None], f, torch.zeros_like(f)).amax(1)  # (P, 2C), ReLU >= 0
-        n = valid.sum(1, keepdim=True).float()
+        n = valid.sum(1, keepdim=True).to(feat.dtype)
         rng = torch.linalg.norm(boxes[:, :2], dim=1, keepdim=True)
-        onehot = torch.nn.functional.one_hot(cls, self.num_classes).to(f.dtype)
-        g = torch.cat([f, torch.log(boxes[:, 3:6]) - log_prior[cls], torch.log1p(n) / 5.0,
-                       rng / 50.0, onehot], 1)
-        return g, valid.any(1)
+        onehot = torch.nn.functional.one_hot(cls, self.num_classes).to(feat.dtype)
+        box = torch.cat([torch.log(boxes[:, 3:6]) - log_prior[cls], torch.log1p(n) / 5.0,
+                         rng / 50.0, onehot], 1)
+        out = []
+        for name in branches:
+            f = (self.point_mlp if name == "box" else self.iou_point_mlp)(feat)
+            f = torch.where(valid[..., None], f, torch.zeros_like(f)).amax(1)  # (P, 2C), >= 0
+            out.append(torch.cat([f, box], 1))
+        return out, valid.any(1)
 
     def loss(self, clouds: list[torch.Tensor], boxes: list[np.ndarray], cls: list[np.ndarray],
              prior: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
@@ -200,26 +210,30 @@ class BoxRefiner(nn.Module):
             props_t = torch.as_tensor(props, dtype=torch.float32, device=dev)
             target = encode_targets(props_t, torch.as_tensor(b[idx], dtype=torch.float32, device=dev))
             cls_t = torch.as_tensor(c[idx], dtype=torch.long, device=dev)
-            g, has = self.features(pts, props_t, cls_t, log_prior)
+            scored = self.iou_mlp is not None
+            gs, has = self.features(pts, props_t, cls_t, log_prior,
+                                    branches=("box", "score") if scored else ("box",))
+            g = gs[0]
             if not bool(has.any()):
                 continue
             res = self.box_mlp(g)
             err = torch.nn.functional.smooth_l1_loss(res[has], target[has], reduction="none",
                                                      beta=1.0 / 9.0)
             total = total + err.sum()
-            if self.iou_mlp is not None:
+            if scored:
                 # what the refined box is worth: its 3-D IoU with the object, PV-RCNN's target
                 # (IoU - 0.25) / 0.5 clipped to [0, 1]; background proposals (nothing within
                 # them) teach the score what no object looks like
                 bg, bg_cls = background_proposals(pts[:, :3].cpu().numpy(), b, c, prior,
                                                   len(props), rng)
-                gb, hb = self.features(pts, torch.as_tensor(bg, dtype=torch.float32, device=dev),
-                                       torch.as_tensor(bg_cls, device=dev), log_prior)
+                (gb,), hb = self.features(pts, torch.as_tensor(bg, dtype=torch.float32, device=dev),
+                                          torch.as_tensor(bg_cls, device=dev), log_prior,
+                                          branches=("score",))
                 refined = decode(props_t, res).detach()[has].double().cpu().numpy()
                 iou = iou_pairs(refined, b[idx][has.cpu().numpy()], "3d")
                 target_iou = np.concatenate([np.clip((iou - 0.25) / 0.5, 0.0, 1.0),
                                              np.zeros(int(hb.sum()))])
-                logit = torch.cat([self.iou_mlp(g[has])[:, 0], self.iou_mlp(gb[hb])[:, 0]])
+                logit = torch.cat([self.iou_mlp(gs[1][has])[:, 0], self.iou_mlp(gb[hb])[:, 0]])
                 total = total + torch.nn.functional.binary_cross_entropy_with_logits(
                     logit, torch.as_tensor(target_iou, dtype=logit.dtype, device=dev),
                     reduction="sum")
@@ -236,8 +250,11 @@ class BoxRefiner(nn.Module):
         if boxes.shape[0] == 0:
             return boxes, (None if self.iou_mlp is None else boxes.new_zeros(0))
         gen = torch.Generator(device=points.device).manual_seed(0)
-        g, has = self.features(points, boxes, cls, log_prior, gen)
-        out = torch.where(has[:, None], decode(boxes, self.box_mlp(g)), boxes)
-        if self.iou_mlp is None:
+        scored = self.iou_mlp is not None
+        gs, has = self.features(points, boxes, cls, log_prior, gen,
+                                branches=("box", "score") if scored else ("box",))
+        out = torch.where(has[:, None], decode(boxes, self.box_mlp(gs[0])), boxes)
+        if not scored:
             return out, None
-        return out, torch.where(has, torch.sigmoid(self.iou_mlp(g)[:, 0]), torch.zeros_like(has, dtype=g.dtype))
+        quality = torch.sigmoid(self.iou_mlp(gs[1])[:, 0])
+        return out, torch.where(has, quality, torch.zeros_like(quality))
