@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from bench_box_errors import matched_pairs
-from bench_detection import ap_table, load_gt, run_detector
+from bench_detection import ap_table, load_gt, run_detector, vehicle_recall
 from fast3d.detection import TTAConfig, load_detector
 from fast3d.evaluation import evaluate_sequences
 from fast3d.evaluation.waymo import STRICT_IOU as STRICT
@@ -83,7 +83,8 @@ def main() -> None:
         cal = "raw scores" if args.raw or det.calibration is None else "calibrated scores"
         print(f"\n### {m}{' (TTA)' if args.tta else ''}, {cal}\n\n{s_per_frame:.3f} s/frame; AP_3D strict / "
               "loose: " + ", ".join(f"{c} {strict[c + '/all']:.1f} / {loose[c + '/all']:.1f}"
-                                    for c in args.classes if c + "/all" in strict))
+                                    for c in args.classes if c + "/all" in strict)
+              + f"; Vehicle recall at IoU_3D 0.7, score >= 0.8: {100 * vehicle_recall(gt, pred):.1f} %")
         print("\n| class | range (m) | n | dim | predicted std | true std | corr | bias | MAE | "
               "best-constant MAE |\n|---|---|---|---|---|---|---|---|---|---|")
         shares = []

@@ -64,6 +64,13 @@ def test_roi_points_are_the_enlarged_boxs_points_in_its_frame():
     l1, v1 = roi_points(many, box, 0.3, 5, g())
     l2, v2 = roi_points(many, box, 0.3, 5, g())
     assert v1.sum() == 5 and torch.equal(l1, l2) and torch.equal(v1, v2)
+    # under a seeded generator a box's points do not depend on the other boxes
+    spread = torch.cat([pts[:1] + torch.tensor([0.0, 0.1 * i, 0.0]) for i in range(-10, 10)])
+    alone = roi_points(spread, box, 0.3, 5, g())[0][0]
+    other = box.clone()
+    other[0, 1] += 0.5  # overlaps the first box
+    beside = roi_points(spread, torch.cat([other, box]), 0.3, 5, g())[0][1]
+    assert torch.equal(alone, beside) and len(torch.unique(alone[:, 0])) == 5
     # no points or no boxes: empty, not an error
     _, v = roi_points(pts[:0], box, 0.3, 4)
     assert v.shape == (1, 4) and not v.any()
@@ -189,6 +196,20 @@ def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, sam
     assert det.model.refiner is not None
     out = det.detect([samples[0][0]])
     assert len(out) == 1 and np.isfinite(out[0].boxes).all()
+    # a center_only class keeps the first stage's size, heading and score (the untrained tiny
+    # model detects only cyclists here, so they stand in for the pedestrians of the default)
+    first = load_detector(run, device="cpu")
+    first.model.refiner = None
+    one_stage = first.detect([samples[0][0]])[0]
+    cyc = out[0].classes == "Cyclist"
+    assert (one_stage.classes == out[0].classes).all() and cyc.any()
+    assert not np.allclose(out[0].boxes[cyc, 3:6], one_stage.boxes[cyc, 3:6], atol=1e-4)
+    det.model.cfg = replace(det.model.cfg, refiner=replace(det.model.cfg.refiner,
+                                                           center_only=("Cyclist",)))
+    moved = det.detect([samples[0][0]])[0]
+    assert np.allclose(moved.boxes[cyc, 3:], one_stage.boxes[cyc, 3:], atol=1e-6)
+    assert np.allclose(moved.boxes[cyc, :3], out[0].boxes[cyc, :3], atol=1e-6)
+    assert np.allclose(moved.scores, one_stage.scores)
     # a one-stage model gains a second stage; the frozen first stage keeps its weights exactly
     one = train_detector(samples, cfg, tmp_path / "one", progress=False)
     frozen = replace(two, frozen=("encoder", "backbone", "head"))

@@ -34,12 +34,22 @@ from .config import RefinerConfig
 N_OUT = 7
 
 
+def _hash(x: np.ndarray) -> np.ndarray:
+    """splitmix64 of ``x (uint64)``: a fixed pseudo-random key per value."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
 def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The points of ``points (N, 3+)`` inside each of ``boxes (P, 7)`` enlarged by ``margin`` m
     on every side, in the box frame: ``(P, k, 3)`` coordinates and a ``(P, k)`` validity mask.
-    A box with more than ``k`` points keeps a random ``k`` of them (``generator``, else torch's
-    global generator, fixes which).
+    A box with more than ``k`` points keeps a random ``k`` of them: each point gets a key
+    hashed from its index and one draw of ``generator`` (else of torch's global generator), and
+    the ``k`` lowest keys stay, so under a seeded ``generator`` a box's points do not depend on
+    the other boxes.
 
     Which points lie in which box is found by the compiled, x-sorted sweep of
     :func:`fast3d.geometry.point_indices_in_boxes` on the CPU (measured on a 32,000-point front
@@ -55,7 +65,7 @@ def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
     counts = np.diff(indptr)
     box_of = np.repeat(np.arange(p), counts)
     seed = int(torch.randint(2 ** 62, (1,), generator=generator))
-    order = np.lexsort((np.random.default_rng(seed).random(len(indices)), box_of))
+    order = np.lexsort((_hash(indices.astype(np.uint64) + np.uint64(seed)), box_of))
     rank = np.arange(len(indices)) - indptr[box_of]  # box_of[order] == box_of: sorted by box
     keep = rank < k
     idx = torch.as_tensor(indices[order][keep], device=dev)

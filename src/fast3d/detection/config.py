@@ -98,11 +98,15 @@ class RefinerConfig:
     many object-free boxes placed on random points) and score a refined detection by the
     geometric mean of the first stage's score and that prediction, so that the boxes that fit
     rank first at the strict IoU."""
-    classes: tuple[str, ...] = ("Vehicle", "Cyclist")
+    classes: tuple[str, ...] = ("Vehicle", "Pedestrian", "Cyclist")
     """classes whose detections are refined (it trains on every class). Measured on the 960-frame
-    source model, kitti-like val (session 16): Vehicle AP_3D@0.7 64.6 -> 77.7 (raw scores), but
-    Pedestrian AP_3D@0.5 dropped 54.9 -> 25.8: a pedestrian's points do not fix its heading
-    (yaw error 27 deg mean abs after refinement), so pedestrians keep the first stage's box."""
+    source model, kitti-like val (session 16): Vehicle AP_3D@0.7 64.6 -> 77.7 (raw scores)."""
+    center_only: tuple[str, ...] = ("Pedestrian",)
+    """of ``classes``, those whose refinement moves only the box's centre (x, y, z) and keeps the
+    first stage's size, heading and score. Measured on session 17's two-stage source model,
+    kitti-like val, raw scores, Pedestrian AP_3D@0.5: first stage 48.5, whole box refined 27.5,
+    centre only **69.9** (matched at IoU 0.5: 66.0 -> 79.1 %), size only 24.3: the refined
+    pedestrian sizes are worse than the class mean (length error 0.231 against 0.215 m)."""
 
 
 @dataclass(frozen=True)

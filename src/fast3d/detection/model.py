@@ -146,9 +146,12 @@ class PillarDetector(nn.Module):
                 ref = ref.double().cpu().numpy()
                 ref[:, 3:6] = np.maximum(ref[:, 3:6], 1e-2)
                 ref[:, 6] = wrap_yaw(ref[:, 6])
+                moved = np.isin(names[keep][sel], self.cfg.refiner.center_only)
+                ref[moved, 3:7] = b[sel][moved, 3:7]  # RefinerConfig.center_only
                 b = b.copy()
                 b[sel] = ref
-                if quality is not None:  # RefinerConfig.iou_score
-                    sk[sel] = np.sqrt(sk[sel] * quality.double().cpu().numpy())
+                if quality is not None:  # RefinerConfig.iou_score (of a whole refined box)
+                    q = np.sqrt(sk[sel] * quality.double().cpu().numpy())
+                    sk[sel] = np.where(moved, sk[sel], q)
             out.append(Boxes(b, names[keep], sk, frame="sensor"))
         return out
