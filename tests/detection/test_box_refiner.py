@@ -71,6 +71,9 @@ def test_roi_points_are_the_enlarged_boxs_points_in_its_frame():
     other[0, 1] += 0.5  # overlaps the first box
     beside = roi_points(spread, torch.cat([other, box]), 0.3, 5, g())[0][1]
     assert torch.equal(alone, beside) and len(torch.unique(alone[:, 0])) == 5
+    seeds = {tuple(roi_points(spread, box, 0.3, 5, torch.Generator().manual_seed(k))[0][0, :, 0]
+                   .sort().values.tolist()) for k in range(6)}
+    assert len(seeds) > 1  # another seed, another subset
     # no points or no boxes: empty, not an error
     _, v = roi_points(pts[:0], box, 0.3, 4)
     assert v.shape == (1, 4) and not v.any()
@@ -216,8 +219,7 @@ def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, sam
     added = train_detector(samples, frozen, tmp_path / "added", progress=False, init_from=one)
     w0, w1 = load_checkpoint(one)["model"], load_checkpoint(added)["model"]
     assert all(torch.equal(w0[k], w1[k]) for k in w0)  # weights and batch-norm statistics
-    new = [k for k in w1 if k.startswith("refiner.")]
-    assert new and not any(torch.count_nonzero(w1[k]) == 0 for k in new if k.endswith("0.weight"))
+    assert torch.count_nonzero(w1["refiner.box_mlp.4.weight"]) > 0  # starts at zero: it trained
     assert set(load_checkpoint(added)["history"][0]) >= {"refine", "total"}
     assert "heatmap" not in load_checkpoint(added)["history"][0]  # the first stage did not run
     # a second stage gains the IoU score: its refiner weights carry over, the score starts fresh
@@ -228,8 +230,14 @@ def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, sam
     assert any(k.startswith("refiner.iou_mlp.") for k in w2)
     assert all(torch.equal(w2[k], v) for k, v in load_checkpoint(run)["model"].items()
                if not k.startswith("refiner."))
-    s = load_detector(scored, device="cpu").detect([samples[0][0]])[0].scores
-    assert len(s) and ((s >= 0) & (s <= 1)).all()
+    sdet, base = load_detector(scored, device="cpu"), load_detector(scored, device="cpu")
+    base.model.refiner = None
+    s, s0 = sdet.detect([samples[0][0]])[0].scores, base.detect([samples[0][0]])[0].scores
+    assert len(s) and ((s >= 0) & (s <= 1)).all() and not np.allclose(s, s0)
+    # a center_only class keeps the first stage's score (the IoU score is of a whole box)
+    sdet.model.cfg = replace(sdet.model.cfg, refiner=replace(sdet.model.cfg.refiner,
+                                                             center_only=("Cyclist",)))
+    assert np.allclose(sdet.detect([samples[0][0]])[0].scores, s0)
 
 
 def test_frozen_parts_are_checked(tmp_path, samples):
@@ -242,3 +250,18 @@ def test_frozen_parts_are_checked(tmp_path, samples):
     with pytest.raises(ConfigError, match="no second stage"):
         train_detector(samples, replace(cfg, frozen=("encoder", "backbone", "head")),
                        tmp_path / "c", progress=False, init_from=one)
+
+
+def test_a_frozen_first_stage_trains_over_batches_without_a_box(tmp_path, samples):
+    """With only the second stage training, a batch with no box has no loss to step on; it is
+    passed over, not an error."""
+    from fast3d.detection.config import AugmentConfig
+    from fast3d.records import Boxes
+    cfg = replace(tiny_config("center", epochs=1), augment=AugmentConfig(sample_counts=(0, 0, 0)))
+    one = train_detector(samples, cfg, tmp_path / "one", progress=False)
+    sparse = [(f, b if i == 0 else Boxes.empty()) for i, (f, b) in enumerate(samples)]
+    two = replace(cfg, frozen=("encoder", "backbone", "head"),
+                  detector=replace(cfg.detector, refiner=RefinerConfig(enabled=True, points=16,
+                                                                       channels=8)))
+    run = train_detector(sparse, two, tmp_path / "two", progress=False, init_from=one)
+    assert load_checkpoint(run)["history"][0]["refine"] >= 0

@@ -1,5 +1,7 @@
 """Config presets, YAML round trip and bad input."""
 
+from dataclasses import replace
+
 import pytest
 import yaml
 
@@ -14,6 +16,14 @@ def test_presets_have_paper_fov_values():
         assert cfg.detector.grid.detect_fov_deg == 60.0  # Sec. 4.1
         ny, nx = cfg.detector.grid.shape
         assert ny > 0 and nx > 0, name
+
+
+def test_the_full_preset_has_the_second_stage():
+    ref = PRESETS["full"].detector.refiner
+    assert ref.enabled and ref.iou_score and ref.center_only == ("Pedestrian",)
+    assert not PRESETS["quick"].detector.refiner.enabled
+    with pytest.raises(ConfigError, match="refiner.center_only: unknown class.*Pedestrain"):
+        replace(PRESETS["full"].detector, refiner=replace(ref, center_only=("Pedestrain",)))
 
 
 def test_yaml_round_trip(tmp_path):

@@ -53,7 +53,7 @@ def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
 
     Which points lie in which box is found by the compiled, x-sorted sweep of
     :func:`fast3d.geometry.point_indices_in_boxes` on the CPU (measured on a 32,000-point front
-    view with 33 boxes: 16 ms against 79 ms for the dense ``(P, N)`` test in torch); only the
+    view with 33 boxes: 13 ms against 79 ms for the dense ``(P, N)`` test in torch); only the
     chosen points are moved into the box frame, on ``points``' device."""
     p, dev = boxes.shape[0], points.device
     loc = points.new_zeros(p, k, 3)
@@ -208,8 +208,9 @@ class BoxRefiner(nn.Module):
     def loss(self, clouds: list[torch.Tensor], boxes: list[np.ndarray], cls: list[np.ndarray],
              prior: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
         """Smooth-L1 residual loss of jittered proposals of the training boxes (per cloud:
-        ``boxes (B, 7)`` sensor frame, class indices ``cls (B,)``), mean over proposals with
-        at least one point."""
+        ``boxes (B, 7)`` sensor frame, class indices ``cls (B,)``), plus with ``iou_score`` the
+        score's binary cross-entropy on those and on object-free boxes, summed and divided by
+        the number of proposals with at least one point."""
         dev = clouds[0].device if clouds else torch.device("cpu")
         log_prior = torch.as_tensor(np.log(prior), dtype=torch.float32, device=dev)
         total, count = torch.zeros((), device=dev), 0
@@ -259,7 +260,7 @@ class BoxRefiner(nn.Module):
         of crowded boxes)."""
         if boxes.shape[0] == 0:
             return boxes, (None if self.iou_mlp is None else boxes.new_zeros(0))
-        gen = torch.Generator(device=points.device).manual_seed(0)
+        gen = torch.Generator().manual_seed(0)  # on the CPU, where roi_points draws its keys
         scored = self.iou_mlp is not None
         gs, has = self.features(points, boxes, cls, log_prior, gen,
                                 branches=("box", "score") if scored else ("box",))

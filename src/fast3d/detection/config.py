@@ -78,7 +78,8 @@ class GridConfig:
 class RefinerConfig:
     """The second, point-based stage (:mod:`fast3d.detection.box_refiner`): each first-stage box
     refined from the raw points around it, as the paper's two-stage detectors (PointRCNN,
-    PV-RCNN, Sec. 4.1) do. Off by default: runs saved before it read as one-stage detectors."""
+    PV-RCNN, Sec. 4.1) do. Off in the dataclass (runs saved before it read as one-stage
+    detectors) and in the ``quick`` preset; on, with its IoU score, in ``full``."""
 
     enabled: bool = False
     """refine every detection from its points (trained beside the first stage)."""
@@ -241,6 +242,15 @@ class DetectorConfig:
     refiner: RefinerConfig = field(default_factory=RefinerConfig)
     """the optional second stage that refines each box from its points."""
 
+    def __post_init__(self) -> None:
+        # a name that no detector class can match is a typo that would turn refinement off
+        known = set(self.classes) | set(CLASS_NAMES)
+        for key in ("classes", "center_only"):
+            bad = sorted(set(getattr(self.refiner, key)) - known)
+            if self.refiner.enabled and bad:
+                raise ConfigError(f"detector.refiner.{key}: unknown class(es) {bad}; the "
+                                  f"detector's classes are {list(self.classes)}")
+
 
 @dataclass(frozen=True)
 class AugmentConfig:
@@ -319,10 +329,15 @@ def _full() -> TrainConfig:
     # fits a 2-core CPU (PointPillars' own 64/128/256 widths need a GPU)
     grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
                       height_feature=True)
+    # (refiner: the second stage, with its IoU score; measured on 960 kitti-like frames x 8
+    # epochs, kitti-like val, raw scores, session 17: Vehicle AP_3D@0.7 73.2 against 64.6 / 61.0
+    # for two one-stage trainings (session 11); 6 more epochs of the second stage alone
+    # (`frozen`, benchmarks/results/detection.md) raise it to 81.0, Pedestrian 70.0)
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True, ground_method="flat_mean",
-                         ground_window=12.0, anchor_ground=True)
+                         ground_window=12.0, anchor_ground=True,
+                         refiner=RefinerConfig(enabled=True, iou_score=True))
     return TrainConfig(detector=det, epochs=12, batch_size=4, lr=3e-3)
 
 

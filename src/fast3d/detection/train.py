@@ -129,14 +129,16 @@ def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> di
     weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels.
     A model without a second stage may start one that has it (the refiner starts fresh), and a
     second stage may gain the IoU score (``RefinerConfig.iou_score``, fresh) or change the
-    settings that hold no weight (refined classes, proposals, loss weight)."""
+    settings that hold no weight (refined classes, pooled points, margin, proposals, loss
+    weight)."""
     saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
     want = cfg.detector.refiner
     if not saved.refiner.enabled and want.enabled:
         saved = replace(saved, refiner=want)
     elif saved.refiner.enabled and want.enabled and want.iou_score >= saved.refiner.iou_score and \
             replace(saved.refiner, iou_score=want.iou_score, classes=want.classes,
-                    proposals=want.proposals, weight=want.weight) == want:
+                    center_only=want.center_only, proposals=want.proposals, weight=want.weight,
+                    points=want.points, margin=want.margin) == want:
         saved = replace(saved, refiner=want)
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
@@ -235,8 +237,10 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
                 boxes.append(crop_boxes(b, grid, None))
             losses = model.loss(clouds, boxes, first_stage=len(frozen) < 3)
             opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            if losses["total"].requires_grad:  # (not so with the first stage frozen and a batch
+                # without a box of the classes or without a point in its proposals)
+                losses["total"].backward()
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             sched.step()
             frames += len(idx)
