@@ -107,19 +107,24 @@ def _surface_scene(rng, n=8):
 STEPS = 400
 
 
+def _fit(net: BoxRefiner, scene, prior: np.ndarray, rng: np.random.Generator) -> None:
+    """``STEPS`` Adam steps of ``net``'s loss on one-class scenes drawn by ``scene(rng)``."""
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(STEPS):
+        pts, boxes = scene(rng)
+        loss = net.loss([pts], [boxes], [np.zeros(len(boxes), np.int64)], prior, rng)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+
 def test_the_refiner_learns_the_sizes_a_class_mean_misses():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     cfg = RefinerConfig(enabled=True, points=64, channels=32, proposals=2)
     net = BoxRefiner(cfg, num_classes=1)
     prior = np.array([[4.0, 1.85, 1.6]])
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    for _ in range(STEPS):
-        pts, boxes = _surface_scene(rng)
-        loss = net.loss([pts], [boxes], [np.zeros(8, np.int64)], prior, rng)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    _fit(net, _surface_scene, prior, rng)
     test = np.random.default_rng(99)
     outs, trues, props_l = [], [], []
     for _ in range(5):
@@ -156,13 +161,7 @@ def test_the_iou_score_ranks_the_boxes_that_fit_first_and_empty_boxes_last():
                                   r.uniform(-1.5, -1.4, 1500)])
         return torch.cat([pts.float(), torch.as_tensor(ground, dtype=torch.float32)]), boxes
 
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    for _ in range(STEPS):
-        pts, boxes = scene(rng)
-        loss = net.loss([pts], [boxes], [np.zeros(8, np.int64)], prior, rng)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    _fit(net, scene, prior, rng)
     test = np.random.default_rng(7)
     q_obj, iou_obj, q_bg = [], [], []
     for _ in range(5):
