@@ -135,10 +135,8 @@ def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> di
     want = cfg.detector.refiner
     if not saved.refiner.enabled and want.enabled:
         saved = replace(saved, refiner=want)
-    elif saved.refiner.enabled and want.enabled and want.iou_score >= saved.refiner.iou_score and \
-            replace(saved.refiner, iou_score=want.iou_score, classes=want.classes,
-                    center_only=want.center_only, proposals=want.proposals, weight=want.weight,
-                    points=want.points, margin=want.margin) == want:
+    elif saved.refiner.enabled and want.enabled and want.channels == saved.refiner.channels \
+            and want.iou_score >= saved.refiner.iou_score:  # (its weights' shapes: channels)
         saved = replace(saved, refiner=want)
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
