@@ -264,3 +264,45 @@ def test_a_frozen_first_stage_trains_over_batches_without_a_box(tmp_path, sample
                                                                        channels=8)))
     run = train_detector(sparse, two, tmp_path / "two", progress=False, init_from=one)
     assert load_checkpoint(run)["history"][0]["refine"] >= 0
+
+
+def test_refiner_epochs_train_the_second_stage_alone_after_the_joint_ones(tmp_path, samples,
+                                                                          monkeypatch):
+    """``refiner_epochs``: after the joint epochs the first stage stays exactly as they left it
+    and only the second stage trains, on its own optimiser; a run killed on either side of the
+    switch resumes to the same weights as a straight one."""
+    import fast3d.detection.train as train_mod
+    ref = RefinerConfig(enabled=True, points=16, channels=8)
+    joint = tiny_config("center", epochs=1)
+    joint = replace(joint, detector=replace(joint.detector, refiner=ref))
+    both = replace(joint, refiner_epochs=2, refiner_lr=5e-3)
+    a = train_detector(samples, joint, tmp_path / "joint", progress=False)
+    b = train_detector(samples, both, tmp_path / "both", progress=False)
+    wa, wb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    first = [k for k in wa if not k.startswith("refiner.")]
+    assert first and all(torch.equal(wa[k], wb[k]) for k in first)  # incl. batch-norm statistics
+    assert not all(torch.equal(wa[k], wb[k]) for k in wa if k.startswith("refiner."))
+    hist = load_checkpoint(b)["history"]
+    assert len(hist) == 3 and "heatmap" in hist[0] and "second_stage_only" not in hist[0]
+    assert all(h.get("second_stage_only") and "heatmap" not in h for h in hist[1:])
+    # killed after the last joint epoch, then after the first second-stage one, resumed each time
+    real, saves = train_mod.save_checkpoint, []
+
+    def save_then_die(run_dir, state):
+        real(run_dir, state)
+        saves.append(state["epoch"])
+        if state["epoch"] < 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod, "save_checkpoint", save_then_die)
+    for _ in range(2):
+        with pytest.raises(KeyboardInterrupt):
+            train_detector(samples, both, tmp_path / "killed", progress=False)
+    train_detector(samples, both, tmp_path / "killed", progress=False)
+    assert saves == [1, 2, 3]
+    wk = load_checkpoint(tmp_path / "killed")["model"]
+    assert all(torch.equal(wb[k], wk[k]) for k in wb)
+    # without a second stage there is nothing for the extra epochs to train
+    with pytest.raises(ConfigError, match="refiner_epochs"):
+        train_detector(samples, replace(tiny_config("center", epochs=1), refiner_epochs=1),
+                       tmp_path / "none", progress=False)

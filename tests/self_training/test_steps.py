@@ -97,5 +97,7 @@ def test_retrain_config_keeps_the_detector_or_clears_only_its_size_prior(tmp_pat
     save_config(replace(src, detector=replace(src.detector, head="anchor")), tmp_path / "config.yaml")
     assert retrain_config(tmp_path, 4, 3e-4, 7, refit_size_prior=True).detector.anchor_sizes == sizes
     # a source model whose second stage was added with a frozen first stage re-trains whole
-    save_config(replace(src, frozen=("encoder", "backbone", "head")), tmp_path / "config.yaml")
-    assert retrain_config(tmp_path, 4, 3e-4, 7).frozen == ()
+    save_config(replace(src, frozen=("encoder", "backbone", "head"), refiner_epochs=6),
+                tmp_path / "config.yaml")
+    again = retrain_config(tmp_path, 4, 3e-4, 7)
+    assert again.frozen == () and again.refiner_epochs == 0  # a cycle: the paper's 4 epochs

@@ -5,7 +5,9 @@ rotation, world scaling), a checkpoint after every epoch and resume from it, the
 (anchor sizes filled in from the labels' mean sizes) written as YAML beside the checkpoint, and a
 run that is deterministic under the config's seed (epoch ``e`` draws from ``seed, e``, so a resumed
 run continues exactly where it stopped). In front view the samples are cropped to the labels'
-field of view (+-45 deg, Sec. 4.1) before training.
+field of view (+-45 deg, Sec. 4.1) before training. A detector with a second stage may train it
+alone for ``TrainConfig.refiner_epochs`` more epochs after the joint ones (the first stage frozen,
+a fresh optimiser), so that it learns on the first stage's final boxes.
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ from .checkpoint import CHECKPOINT, load_checkpoint, read_run_config, save_check
 from .config import DetectorConfig, TrainConfig, config_to_dict, save_config
 from .model import PillarDetector, check_config
 from .voxelize import crop_boxes, crop_points, frame_points
+
+#: the first stage's modules, the names ``TrainConfig.frozen`` takes
+FIRST_STAGE = ("encoder", "backbone", "head")
 
 #: anchor (l, w, h) and centre z (sensor frame, m) used for a class absent from the labels:
 #: KITTI's mean sizes (PointPillars anchors) and heights below a 1.73 m high sensor.
@@ -107,20 +112,17 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
     raise ConfigError(f"{out_dir}: its checkpoint was {was}, not {now}; use a new --out folder")
 
 
-def _frozen_modules(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> list:
-    """The first-stage modules ``cfg.frozen`` names, their parameters set not to train."""
-    bad = sorted(set(cfg.frozen) - {"encoder", "backbone", "head"})
+def _check_frozen(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> None:
+    """Refuse a ``cfg.frozen`` or ``cfg.refiner_epochs`` that cannot train."""
+    bad = sorted(set(cfg.frozen) - set(FIRST_STAGE))
     if bad:
         raise ConfigError(f"frozen: unknown part(s) {', '.join(bad)}; known: encoder, backbone, head")
     if cfg.frozen and init is None:
         raise ConfigError("frozen: needs --init-from (frozen weights would stay random)")
-    if len(set(cfg.frozen)) == 3 and model.refiner is None:
-        raise ConfigError("frozen: the whole first stage is frozen and there is no second stage "
+    if model.refiner is None and (len(set(cfg.frozen)) == 3 or cfg.refiner_epochs):
+        what = "the whole first stage is frozen" if cfg.frozen else "refiner_epochs is set"
+        raise ConfigError(f"frozen: {what} and there is no second stage "
                           "(detector.refiner.enabled) to train")
-    mods = [getattr(model, name) for name in dict.fromkeys(cfg.frozen)]
-    for m in mods:
-        m.requires_grad_(False)
-    return mods
 
 
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
@@ -145,6 +147,25 @@ def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> di
         raise ConfigError(f"{init_from}: its detector differs from the training config's "
                           f"({', '.join(diff)}); start from its config.yaml")
     return load_checkpoint(init_from, map_location=dev)["model"]
+
+
+class _Stage:
+    """The optimiser of one part of a training: the ``epochs`` (``cfg.frozen`` left as it
+    was) or, ``second``, the ``refiner_epochs`` (the whole first stage frozen); each has its
+    own AdamW and one-cycle schedule."""
+
+    def __init__(self, model: PillarDetector, cfg: TrainConfig, second: bool, steps: int):
+        self.second = second
+        names = FIRST_STAGE if second else tuple(dict.fromkeys(cfg.frozen))
+        self.frozen = [getattr(model, name) for name in names]
+        for m in self.frozen:
+            m.requires_grad_(False)
+        self.params = [p for n, p in model.named_parameters() if n.split(".")[0] not in names]
+        lr, epochs = (cfg.refiner_lr, cfg.refiner_epochs) if second else (cfg.lr, cfg.epochs)
+        self.opt = torch.optim.AdamW(self.params, lr=lr, weight_decay=cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.OneCycleLR(
+            self.opt, max_lr=lr, total_steps=max(epochs, 1) * steps, pct_start=0.4,
+            div_factor=10.0)
 
 
 def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfig,
@@ -190,21 +211,16 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
 
     torch.manual_seed(cfg.seed)
     model = PillarDetector(cfg.detector).to(dev)
-    frozen = _frozen_modules(model, cfg, init)
-    params = [p for n, p in model.named_parameters() if n.split(".")[0] not in cfg.frozen]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    _check_frozen(model, cfg, init)
     steps = math.ceil(len(prepared) / cfg.batch_size)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps,
-                                                pct_start=0.4, div_factor=10.0)
     start, history = 0, []
-    if resume and (out_dir / CHECKPOINT).is_file():
-        state = load_checkpoint(out_dir, map_location=dev)
+    state = load_checkpoint(out_dir, map_location=dev) \
+        if resume and (out_dir / CHECKPOINT).is_file() else None
+    if state is not None:
         if state["config"] != config_to_dict(cfg):
             raise ConfigError(f"{out_dir}: holds a checkpoint of a different config or training "
                               "set; use a new --out folder or resume=False")
         model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
         digest = None if init is None else weights_digest(_initial_weights(init, cfg, dev))
         _check_same_start(out_dir, state, init, digest)
         start, history = int(state["epoch"]), list(state["history"])
@@ -214,17 +230,25 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
                  if k.startswith("refiner.") and k not in weights}
         model.load_state_dict({**weights, **fresh})
         digest = weights_digest(weights)
+    stage = _Stage(model, cfg, start > cfg.epochs, steps)  # (the checkpoint's own optimiser)
+    if state is not None:
+        stage.opt.load_state_dict(state["optimizer"])
+        stage.sched.load_state_dict(state["scheduler"])
     save_config(cfg, out_dir / "config.yaml")
 
     grid = cfg.detector.grid
-    for epoch in range(start, cfg.epochs):
+    total = cfg.epochs + cfg.refiner_epochs
+    for epoch in range(start, total):
+        if epoch == cfg.epochs and not stage.second:
+            stage = _Stage(model, cfg, True, steps)
         rng = np.random.default_rng([cfg.seed, epoch])
         torch.manual_seed(cfg.seed * 1000 + epoch)
         model.train()
-        for m in frozen:
+        for m in stage.frozen:
             m.eval()
         batches = _batches(len(prepared), cfg.batch_size, rng)
-        bar = _bar(len(prepared), f"epoch {epoch + 1}/{cfg.epochs}", progress)
+        bar = _bar(len(prepared), f"epoch {epoch + 1}/{total}"
+                   + (" (second stage)" if stage.second else ""), progress)
         sums, frames, t0 = {}, 0, time.perf_counter()
         for idx in batches:
             clouds, boxes = [], []
@@ -233,14 +257,14 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
                 cloud, b = augment(*prepared[i], cfg.augment, db, cfg.detector.classes, rng, g)
                 clouds.append(crop_points(cloud, grid, None))
                 boxes.append(crop_boxes(b, grid, None))
-            losses = model.loss(clouds, boxes, first_stage=len(frozen) < 3)
-            opt.zero_grad(set_to_none=True)
+            losses = model.loss(clouds, boxes, first_stage=len(stage.frozen) < 3)
+            stage.opt.zero_grad(set_to_none=True)
             if losses["total"].requires_grad:  # (not so with the first stage frozen and a batch
                 # without a box of the classes or without a point in its proposals)
                 losses["total"].backward()
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            sched.step()
+                torch.nn.utils.clip_grad_norm_(stage.params, cfg.grad_clip)
+            stage.opt.step()
+            stage.sched.step()
             frames += len(idx)
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach()) * len(idx)
@@ -252,9 +276,12 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
             bar.close()
         rec = {k: v / frames for k, v in sums.items()}
         rec.update(epoch=epoch + 1, frames_per_s=frames / (time.perf_counter() - t0))
+        if stage.second:
+            rec["second_stage_only"] = True
         history.append(rec)
         save_checkpoint(out_dir, {"epoch": epoch + 1, "model": model.state_dict(),
-                                  "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                                  "optimizer": stage.opt.state_dict(),
+                                  "scheduler": stage.sched.state_dict(),
                                   "config": config_to_dict(cfg), "history": history,
                                   "init_from": str(init) if init else None,
                                   "init_digest": digest})

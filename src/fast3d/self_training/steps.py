@@ -193,9 +193,12 @@ def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
     per-class size prior is cleared, so that the training resolves it from the pseudo-labels' class means
     (:attr:`~fast3d.self_training.config.SelfTrainingConfig.refit_size_prior`). The whole
     detector re-trains (Sec. 3.4), also where the source model's second stage was added with
-    a frozen first stage (``TrainConfig.frozen``)."""
+    a frozen first stage (``TrainConfig.frozen``), for the paper's ``epochs`` alone: the
+    source training's extra epochs of the second stage alone (``refiner_epochs``) are for a
+    second stage that starts from nothing, and a cycle starts from a trained one."""
     from ..detection.checkpoint import read_run_config
-    cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed, frozen=())
+    cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed, frozen=(),
+                  refiner_epochs=0)
     if refit_size_prior and cfg.detector.head == "center":
         # (the anchor head's centre and height offsets are in units of its anchor sizes, so a
         # refit would move the boxes its weights decode; not measured, left as it was)
