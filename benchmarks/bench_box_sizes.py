@@ -62,6 +62,8 @@ def main() -> None:
                     help="the raw scores, not the model's calibration (calibration.json)")
     ap.add_argument("--iou-ablation", action="store_true",
                     help="also score each model with a second-stage IoU score without it")
+    ap.add_argument("--first-stage", action="store_true",
+                    help="also score each two-stage model with its second stage removed")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
@@ -76,6 +78,10 @@ def main() -> None:
             plain = load_detector(m, device=args.device, calibrated=not args.raw)
             plain.model.refiner.iou_mlp = None  # the same boxes, the first stage's scores
             runs.append((f"{m} without its IoU score", plain))
+        if args.first_stage and ref is not None:
+            first = load_detector(m, device=args.device, calibrated=not args.raw)
+            first.model.refiner = None  # the first stage's boxes and scores
+            runs.append((f"{m}, first stage alone", first))
     for m, det in runs:
         pred, s_per_frame = run_detector(det, frames, TTAConfig() if args.tta else None)
         res = evaluate_sequences(gt, pred)

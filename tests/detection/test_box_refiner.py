@@ -112,7 +112,7 @@ def _fit(net: BoxRefiner, scene, prior: np.ndarray, rng: np.random.Generator) ->
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     for _ in range(STEPS):
         pts, boxes = scene(rng)
-        loss = net.loss([pts], [boxes], [np.zeros(len(boxes), np.int64)], prior, rng)
+        loss = sum(net.loss([pts], [boxes], [np.zeros(len(boxes), np.int64)], prior, rng).values())
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -226,6 +226,7 @@ def test_two_stage_training_and_a_refiner_added_to_a_trained_model(tmp_path, sam
     scored = train_detector(samples, replace(frozen, detector=replace(two.detector, refiner=ref)),
                             tmp_path / "scored", progress=False, init_from=run)
     w2 = load_checkpoint(scored)["model"]
+    assert load_checkpoint(scored)["history"][0]["refine_score"] > 0  # logged apart from the boxes'
     assert any(k.startswith("refiner.iou_mlp.") for k in w2)
     assert all(torch.equal(w2[k], v) for k, v in load_checkpoint(run)["model"].items()
                if not k.startswith("refiner."))

@@ -206,14 +206,14 @@ class BoxRefiner(nn.Module):
         return out, valid.any(1)
 
     def loss(self, clouds: list[torch.Tensor], boxes: list[np.ndarray], cls: list[np.ndarray],
-             prior: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
-        """Smooth-L1 residual loss of jittered proposals of the training boxes (per cloud:
-        ``boxes (B, 7)`` sensor frame, class indices ``cls (B,)``), plus with ``iou_score`` the
-        score's binary cross-entropy on those and on object-free boxes, summed and divided by
-        the number of proposals with at least one point."""
+             prior: np.ndarray, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """Smooth-L1 residual loss (``box``) of jittered proposals of the training boxes (per
+        cloud: ``boxes (B, 7)`` sensor frame, class indices ``cls (B,)``), and with
+        ``iou_score`` the score's binary cross-entropy (``score``) on those and on object-free
+        boxes, each summed and divided by the number of proposals with at least one point."""
         dev = clouds[0].device if clouds else torch.device("cpu")
         log_prior = torch.as_tensor(np.log(prior), dtype=torch.float32, device=dev)
-        total, count = torch.zeros((), device=dev), 0
+        total, score, count = torch.zeros((), device=dev), torch.zeros((), device=dev), 0
         for pts, b, c in zip(clouds, boxes, cls):
             if not len(b):
                 continue
@@ -245,11 +245,14 @@ class BoxRefiner(nn.Module):
                 target_iou = np.concatenate([np.clip((iou - 0.25) / 0.5, 0.0, 1.0),
                                              np.zeros(int(hb.sum()))])
                 logit = torch.cat([self.iou_mlp(gs[1][has])[:, 0], self.iou_mlp(gb[hb])[:, 0]])
-                total = total + torch.nn.functional.binary_cross_entropy_with_logits(
+                score = score + torch.nn.functional.binary_cross_entropy_with_logits(
                     logit, torch.as_tensor(target_iou, dtype=logit.dtype, device=dev),
                     reduction="sum")
             count += int(has.sum())
-        return total / max(count, 1)
+        out = {"box": total / max(count, 1)}
+        if self.iou_mlp is not None:
+            out["score"] = score / max(count, 1)
+        return out
 
     @torch.no_grad()
     def refine(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,

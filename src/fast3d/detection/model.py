@@ -81,8 +81,8 @@ class PillarDetector(nn.Module):
     def loss(self, clouds: list[np.ndarray], boxes: list[Boxes],
              first_stage: bool = True) -> dict[str, torch.Tensor]:
         """Training losses of a batch (``boxes`` in the clouds' frame, cropped to the grid); with
-        the second stage, its ``refine`` loss is added to the total (``first_stage=False``: only
-        that one, the first stage is not run)."""
+        the second stage, its ``refine`` loss (and with the IoU score ``refine_score``) is
+        added to the total (``first_stage=False``: only those, the first stage is not run)."""
         dev = next(self.parameters()).device
         losses = (self.head.loss(self(clouds), boxes) if first_stage
                   else {"total": torch.zeros((), device=dev)})
@@ -95,8 +95,10 @@ class PillarDetector(nn.Module):
                 [b.boxes[k] for b, k in zip(boxes, keep)],
                 [np.array([lut[n] for n in b.classes[k]], dtype=np.int64) for b, k in zip(boxes, keep)],
                 self._prior(), rng)
-            losses["refine"] = self.cfg.refiner.weight * ref
-            losses["total"] = losses["total"] + losses["refine"]
+            for key, name in (("box", "refine"), ("score", "refine_score")):
+                if key in ref:
+                    losses[name] = self.cfg.refiner.weight * ref[key]
+                    losses["total"] = losses["total"] + losses[name]
         return losses
 
     def _prior(self) -> np.ndarray:
