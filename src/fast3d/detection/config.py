@@ -305,9 +305,10 @@ class TrainConfig:
     refiner_epochs: int = 0
     """epochs of the second stage alone after the ``epochs`` joint ones: the first stage frozen
     as with ``frozen`` all three, a fresh optimiser and one-cycle schedule at ``refiner_lr``. The
-    second stage learns from the first stage's boxes, and in a joint training from scratch it
-    trains on boxes that are still moving (measured, ``full``, session 17: Vehicle AP_3D@0.7 73.2
-    after 8 joint epochs, 81.0 after 6 more of the second stage alone)."""
+    second stage learns more slowly than the first (its loss still falls when the joint schedule
+    ends), and an epoch without the first stage costs about a fifth of a joint one (the
+    ``full`` preset on 960 kitti-like frames, 2 threads: 57 against 300 s; measured in
+    benchmarks/results/detection.md, session 18)."""
     refiner_lr: float = 2e-3
     """peak learning rate of the ``refiner_epochs`` (session 17's measured recipe)."""
 
@@ -338,17 +339,15 @@ def _full() -> TrainConfig:
     grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
                       height_feature=True)
     # (refiner: the second stage, with its IoU score; measured on 960 kitti-like frames x 8
-    # epochs, kitti-like val, raw scores, session 17: Vehicle AP_3D@0.7 73.2 against 64.6 / 61.0
-    # for two one-stage trainings (session 11); 6 more epochs of the second stage alone
-    # (`refiner_epochs`, then run as a second `frozen` training, benchmarks/results/detection.md)
-    # raise it to 81.0, Pedestrian 70.0; 8 + 6 epochs cost 2975 s against about 3780 s for the
-    # 12 joint epochs this preset had before)
+    # joint epochs, kitti-like val, raw scores, benchmarks/results/detection.md: Vehicle AP_3D@0.7
+    # 73.2 (session 17) against 64.6 / 61.0 for two one-stage trainings (session 11). Session
+    # 18: 6 `refiner_epochs` gave 75.0 / Pedestrian 54.7, 10 more of them 82.1 / 62.9)
     det = DetectorConfig(grid=grid, pillar_channels=48, layer_nums=(2, 3),
                          layer_channels=(48, 96), upsample_channels=(48, 48), head_channels=48,
                          regression_weight=1.0, z_reference=True, ground_method="flat_mean",
                          ground_window=12.0, anchor_ground=True,
                          refiner=RefinerConfig(enabled=True, iou_score=True))
-    return TrainConfig(detector=det, epochs=8, batch_size=4, lr=3e-3, refiner_epochs=6)
+    return TrainConfig(detector=det, epochs=8, batch_size=4, lr=3e-3, refiner_epochs=16)
 
 
 #: preset name -> training config
