@@ -25,7 +25,8 @@ def _tiny_yaml(path):
         "preset": "quick", "epochs": 1, "batch_size": 2,
         "detector": {"pillar_channels": 8, "layer_nums": [1, 1], "layer_channels": [8, 16],
                      "upsample_channels": [8, 8], "head_channels": 8,
-                     "grid": {"x_range": [0.0, 51.2], "y_range": [-25.6, 25.6], "pillar_size": 0.8}},
+                     "grid": {"x_range": [0.0, 51.2], "y_range": [-25.6, 25.6], "pillar_size": 0.8},
+                     "refiner": {"enabled": False}},
     }))
     return path
 
@@ -48,15 +49,18 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
-    # fine-tuning: the model's (tiny) detector replaces the preset's, the training settings are
-    # the preset's, and the weights start from the model's
+    # fine-tuning: the model's (tiny) detector replaces the preset's (but for the second stage
+    # the preset enables, added), the training settings are the preset's, and the weights start
+    # from the model's
     ft = tmp_path / "ft"
     assert main(["train", "--data", str(dataset), "--config", "quick", "--out", str(ft),
                  "--init-from", str(run), "--epochs", "1", "--threads", "1"]) == 0
     out = capsys.readouterr().out
     assert f"from {run}" in out and "calibration is not carried over" in out
     tuned, base = read_run_config(ft), read_run_config(run)
-    assert tuned.detector == base.detector and tuned.batch_size == load_config("quick").batch_size
+    assert tuned.detector.refiner == load_config("quick").detector.refiner
+    assert replace(tuned.detector, refiner=base.detector.refiner) == base.detector
+    assert tuned.batch_size == load_config("quick").batch_size
     assert load_checkpoint(ft)["init_digest"] == weights_digest(load_checkpoint(run)["model"])
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "ft2"),
                  "--init-from", str(run), "--head", "anchor", "--threads", "1"]) == 2

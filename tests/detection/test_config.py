@@ -22,7 +22,8 @@ def test_the_full_preset_has_the_second_stage():
     ref = PRESETS["full"].detector.refiner
     assert ref.enabled and ref.iou_score and ref.center_only == ("Pedestrian",)
     assert PRESETS["full"].refiner_epochs > 0 and PRESETS["quick"].refiner_epochs == 0
-    assert not PRESETS["quick"].detector.refiner.enabled
+    quick = PRESETS["quick"].detector.refiner
+    assert quick.enabled and not quick.iou_score
     with pytest.raises(ConfigError, match="refiner.center_only: unknown class.*Pedestrain"):
         replace(PRESETS["full"].detector, refiner=replace(ref, center_only=("Pedestrain",)))
 

@@ -85,6 +85,6 @@ def test_detector_preset_is_a_preset_name_or_a_training_yaml(tmp_path):
     with pytest.raises(ConfigError, match="detector_preset 'huge'.*neither"):
         RunConfig(detector_preset="huge")
     path = tmp_path / "two_stage.yaml"
-    path.write_text("preset: quick\ndetector: {refiner: {enabled: true}}\n")
+    path.write_text("preset: quick\ndetector: {refiner: {iou_score: true}}\n")
     cfg = RunConfig(detector_preset=str(path))  # accepted: the run trains with it
-    assert load_config(cfg.detector_preset).detector.refiner.enabled
+    assert load_config(cfg.detector_preset).detector.refiner.iou_score

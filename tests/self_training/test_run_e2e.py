@@ -201,10 +201,10 @@ def test_fully_supervised_epochs(tmp_path, patched):
 def test_the_detector_preset_may_be_a_training_yaml(tmp_path):
     """A run trains its source and FS models with a ``fast3d train --config`` file's settings."""
     path = tmp_path / "two_stage.yaml"
-    path.write_text("preset: quick\nlr: 0.002\ndetector: {refiner: {enabled: true}}\n")
+    path.write_text("preset: quick\nlr: 0.002\ndetector: {refiner: {iou_score: true}}\n")
     run = R.Run(replace(_cfg(), detector_preset=str(path), source_epochs=3), tmp_path / "run")
     for head in ("center", "anchor"):
         cfg = run.train_cfg(head)
-        assert cfg.detector.head == head and cfg.detector.refiner.enabled
+        assert cfg.detector.head == head and cfg.detector.refiner.iou_score
         assert cfg.lr == 0.002 and cfg.epochs == 3
-    assert not R.Run(_cfg(), tmp_path / "run2").train_cfg("center").detector.refiner.enabled
+    assert not R.Run(_cfg(), tmp_path / "run2").train_cfg("center").detector.refiner.iou_score

@@ -327,9 +327,13 @@ def _quick() -> TrainConfig:
     # (ground_method / ground_window: see DetectorConfig)
     grid = GridConfig(pillar_size=0.32, x_range=(0.0, 69.12), y_range=(-39.68, 39.68),
                       height_feature=True)
+    # (refiner: the second stage without its IoU score; the `quick` run with it, session 18,
+    # idle 2 cores: Vehicle AP_3D@0.7 FAST3D 31.7 against FS 43.7, 72.3 % of the gap, in 13.2 min;
+    # without it 19.2 / 31.4, 60.0 %, session 14 (12.1 min); benchmarks/results/run.md)
     return TrainConfig(detector=DetectorConfig(grid=grid, layer_nums=(2, 3), regression_weight=1.0,
                                                z_reference=True, ground_method="flat_mean",
-                                               ground_window=12.0, anchor_ground=True),
+                                               ground_window=12.0, anchor_ground=True,
+                                               refiner=RefinerConfig(enabled=True)),
                        epochs=8)
 
 
