@@ -131,7 +131,7 @@ def _finished(cfg, out: Path) -> bool:
     saved = read_run_config(out)
     saved = replace(saved, detector=replace(saved.detector, anchor_sizes=cfg.detector.anchor_sizes,
                                             anchor_z=cfg.detector.anchor_z))
-    return saved == cfg and load_checkpoint(out)["epoch"] >= cfg.epochs
+    return saved == cfg and load_checkpoint(out)["epoch"] >= cfg.epochs + cfg.refiner_epochs
 
 
 def sn_samples(source: Path, target: Path):

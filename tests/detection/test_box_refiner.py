@@ -307,3 +307,8 @@ def test_refiner_epochs_train_the_second_stage_alone_after_the_joint_ones(tmp_pa
     with pytest.raises(ConfigError, match="refiner_epochs"):
         train_detector(samples, replace(tiny_config("center", epochs=1), refiner_epochs=1),
                        tmp_path / "none", progress=False)
+    # nothing to train, or a second stage over a first stage that would stay random
+    for bad, match in (((0, 0), ">= 1 in all"), ((1, -1), ">= 0 each"), ((0, 2), "needs --init-from")):
+        with pytest.raises(ConfigError, match=match):
+            train_detector(samples, replace(both, epochs=bad[0], refiner_epochs=bad[1]),
+                           tmp_path / "bad", progress=False)

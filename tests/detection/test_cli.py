@@ -78,6 +78,11 @@ def test_train_then_detect(tmp_path, dataset, capsys):
         got = read_run_config(run).detector
         assert got.refiner.enabled and got.refiner.iou_score == (name == "scored")
         assert replace(got, refiner=base.detector.refiner) == base.detector
+    # a model whose second stage the preset's cannot start from (it would lose the IoU score and
+    # the width) keeps its own
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "kept"),
+                 "--init-from", str(run), "--epochs", "1", "--threads", "1"]) == 0
+    assert read_run_config(tmp_path / "kept").detector.refiner == got.refiner
 
 
 def test_bad_input_exits_2(tmp_path, dataset, capsys):

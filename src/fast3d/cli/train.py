@@ -27,8 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start from this trained run folder's model (fine-tuning), with a "
                              "fresh optimiser and schedule; its detector (architecture, anchors) "
                              "replaces the config's, the training settings stay the config's "
-                             "(a second stage the config enables is the config's: added to a "
-                             "model without one, or gaining its IoU score)")
+                             "(a second stage the config enables is the config's where it can "
+                             "start from the model's: added to a model without one, or of the "
+                             "same channels without losing the IoU score; else the model's)")
     add_torch_arguments(parser)
     parser.add_argument("--no-resume", action="store_true",
                         help="start afresh even if the run folder holds a checkpoint")
@@ -43,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from ..detection import DatasetSamples, load_config, train_detector, with_head
     from ..detection.calibration import FILE as CALIBRATION
     from ..detection.checkpoint import read_run_config
+    from ..detection.train import fine_tuned_refiner
 
     cfg = load_config(args.config)
     if args.head:
@@ -52,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
         if args.head and args.head != detector.head:
             raise ConfigError(f"--head {args.head}: the --init-from model {args.init_from} has "
                               f"the {detector.head} head")
-        if cfg.detector.refiner.enabled:  # checked against the model's by the training
-            detector = replace(detector, refiner=cfg.detector.refiner)
+        detector = replace(detector, refiner=fine_tuned_refiner(detector.refiner,
+                                                                cfg.detector.refiner))
         cfg = replace(cfg, detector=detector)
     if args.epochs is not None:
         if args.epochs < 1:
@@ -63,8 +65,9 @@ def run(args: argparse.Namespace) -> int:
         cfg = replace(cfg, seed=args.seed)
     samples = DatasetSamples(args.data, args.labels, every=args.every)
     start = f", from {args.init_from}" if args.init_from else ""
+    more = f" + {cfg.refiner_epochs} of the second stage alone" if cfg.refiner_epochs else ""
     print(f"fast3d train: {len(samples)} frames, head {cfg.detector.head}, {cfg.epochs} epochs"
-          f"{start} -> {args.out}")
+          f"{more}{start} -> {args.out}")
     t0 = time.perf_counter()
     out = train_detector(samples, cfg, args.out, device=args.device, resume=not args.no_resume,
                          init_from=args.init_from)

@@ -27,7 +27,7 @@ from ..geometry import count_points_in_boxes
 from ..records import Boxes, Frame
 from .augment import FrameGrounds, GTDatabase, augment, ground_function
 from .checkpoint import CHECKPOINT, load_checkpoint, read_run_config, save_checkpoint
-from .config import DetectorConfig, TrainConfig, config_to_dict, save_config
+from .config import DetectorConfig, RefinerConfig, TrainConfig, config_to_dict, save_config
 from .model import PillarDetector, check_config
 from .voxelize import crop_boxes, crop_points, frame_points
 
@@ -113,16 +113,33 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
 
 
 def _check_frozen(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> None:
-    """Refuse a ``cfg.frozen`` or ``cfg.refiner_epochs`` that cannot train."""
+    """Refuse a ``cfg.frozen``, ``epochs`` or ``refiner_epochs`` that cannot train."""
     bad = sorted(set(cfg.frozen) - set(FIRST_STAGE))
     if bad:
         raise ConfigError(f"frozen: unknown part(s) {', '.join(bad)}; known: encoder, backbone, head")
-    if cfg.frozen and init is None:
-        raise ConfigError("frozen: needs --init-from (frozen weights would stay random)")
-    if model.refiner is None and (len(set(cfg.frozen)) == 3 or cfg.refiner_epochs):
-        what = "the whole first stage is frozen" if cfg.frozen else "refiner_epochs is set"
-        raise ConfigError(f"frozen: {what} and there is no second stage "
+    if cfg.epochs < 0 or cfg.refiner_epochs < 0 or cfg.epochs + cfg.refiner_epochs < 1:
+        raise ConfigError(f"epochs {cfg.epochs}, refiner_epochs {cfg.refiner_epochs}: need >= 0 "
+                          "each and >= 1 in all")
+    if (cfg.frozen or cfg.epochs == 0) and init is None:
+        what = "frozen" if cfg.frozen else "refiner_epochs without epochs"
+        raise ConfigError(f"{what}: needs --init-from (frozen weights would stay random)")
+    if model.refiner is None and len(set(cfg.frozen)) == 3:
+        raise ConfigError("frozen: the whole first stage is frozen and there is no second stage "
                           "(detector.refiner.enabled) to train")
+    if model.refiner is None and cfg.refiner_epochs:
+        raise ConfigError("refiner_epochs: there is no second stage (detector.refiner.enabled) "
+                          "to train")
+
+
+def fine_tuned_refiner(saved: RefinerConfig, want: RefinerConfig) -> RefinerConfig:
+    """The second stage a fine-tuning trains when the initial model has ``saved`` and the
+    training config asks for ``want``: ``want`` where it can start from the model's weights (the
+    model has none, and the refiner starts fresh; or the same width, ``channels``, without
+    losing the IoU score, which may start fresh), else the model's own ``saved``."""
+    if want.enabled and (not saved.enabled or (want.channels == saved.channels
+                                               and want.iou_score >= saved.iou_score)):
+        return want
+    return saved
 
 
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
@@ -134,12 +151,7 @@ def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> di
     settings that hold no weight (refined classes, pooled points, margin, proposals, loss
     weight)."""
     saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
-    want = cfg.detector.refiner
-    if not saved.refiner.enabled and want.enabled:
-        saved = replace(saved, refiner=want)
-    elif saved.refiner.enabled and want.enabled and want.channels == saved.refiner.channels \
-            and want.iou_score >= saved.refiner.iou_score:  # (its weights' shapes: channels)
-        saved = replace(saved, refiner=want)
+    saved = replace(saved, refiner=fine_tuned_refiner(saved.refiner, cfg.detector.refiner))
     if saved != cfg.detector:
         mine = config_to_dict(cfg)["detector"]
         theirs = config_to_dict(replace(cfg, detector=saved))["detector"]
