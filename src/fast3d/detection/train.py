@@ -7,7 +7,8 @@ run that is deterministic under the config's seed (epoch ``e`` draws from ``seed
 run continues exactly where it stopped). In front view the samples are cropped to the labels'
 field of view (+-45 deg, Sec. 4.1) before training. A detector with a second stage may train it
 alone for ``TrainConfig.refiner_epochs`` more epochs after the joint ones (the first stage frozen,
-a fresh optimiser), so that it learns on the first stage's final boxes.
+a fresh optimiser): it learns more slowly than the first stage, and such an epoch costs about a
+fifth of a joint one.
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ def _check_same_start(out_dir: Path, state: dict, init: Path | None, digest: str
     raise ConfigError(f"{out_dir}: its checkpoint was {was}, not {now}; use a new --out folder")
 
 
-def _check_frozen(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> None:
+def _check_trainable(model: PillarDetector, cfg: TrainConfig, init: Path | None) -> None:
     """Refuse a ``cfg.frozen``, ``epochs`` or ``refiner_epochs`` that cannot train."""
     bad = sorted(set(cfg.frozen) - set(FIRST_STAGE))
     if bad:
@@ -223,7 +224,7 @@ def train_detector(train_samples: Iterable[tuple[Frame, Boxes]], cfg: TrainConfi
 
     torch.manual_seed(cfg.seed)
     model = PillarDetector(cfg.detector).to(dev)
-    _check_frozen(model, cfg, init)
+    _check_trainable(model, cfg, init)
     steps = math.ceil(len(prepared) / cfg.batch_size)
     start, history = 0, []
     state = load_checkpoint(out_dir, map_location=dev) \
