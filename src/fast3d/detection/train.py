@@ -146,10 +146,9 @@ def fine_tuned_refiner(saved: RefinerConfig, want: RefinerConfig) -> RefinerConf
 def _initial_weights(init_from: Path, cfg: TrainConfig, dev: torch.device) -> dict:
     """The model weights of the run folder ``init_from``, whose detector must be ``cfg``'s but
     for ``anchor_sizes``: the per-class mean sizes are a statistic of the training labels, not a
-    weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels.
-    A model without a second stage may start one that has it (the refiner starts fresh), and a
-    second stage may gain the IoU score (``RefinerConfig.iou_score``, fresh) or change the
-    settings that hold no weight (refined classes, pooled points, margin, proposals, loss
+    weight (no tensor depends on them), so a fine-tuning may resolve them from its own labels;
+    and but for the second stage where :func:`fine_tuned_refiner` takes the config's (its
+    settings that hold no weight: refined classes, pooled points, margin, proposals, loss
     weight)."""
     saved = replace(read_run_config(init_from).detector, anchor_sizes=cfg.detector.anchor_sizes)
     saved = replace(saved, refiner=fine_tuned_refiner(saved.refiner, cfg.detector.refiner))
