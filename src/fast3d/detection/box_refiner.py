@@ -43,7 +43,8 @@ def _hash(x: np.ndarray) -> np.ndarray:
 
 
 def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
-               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               generator: torch.Generator | None = None, host_xyz: np.ndarray | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
     """The points of ``points (N, 3+)`` inside each of ``boxes (P, 7)`` enlarged by ``margin`` m
     on every side, in the box frame: ``(P, k, 3)`` coordinates and a ``(P, k)`` validity mask.
     A box with more than ``k`` points keeps a random ``k`` of them: each point gets a key
@@ -54,14 +55,17 @@ def roi_points(points: torch.Tensor, boxes: torch.Tensor, margin: float, k: int,
     Which points lie in which box is found by the compiled, x-sorted sweep of
     :func:`fast3d.geometry.point_indices_in_boxes` on the CPU (measured on a 32,000-point front
     view with 33 boxes: 13 ms against 79 ms for the dense ``(P, N)`` test in torch); only the
-    chosen points are moved into the box frame, on ``points``' device."""
+    chosen points are moved into the box frame, on ``points``' device. ``host_xyz``: the same
+    points' ``(N, 3)`` coordinates already on the CPU (a caller that needs them several times
+    per cloud copies them once)."""
     p, dev = boxes.shape[0], points.device
     loc = points.new_zeros(p, k, 3)
     valid = torch.zeros(p, k, dtype=torch.bool, device=dev)
     if p == 0 or points.shape[0] == 0:
         return loc, valid
-    indptr, indices = point_indices_in_boxes(points[:, :3].detach().cpu().numpy(),
-                                             boxes.detach().cpu().double().numpy(), margin)
+    if host_xyz is None:
+        host_xyz = points[:, :3].detach().cpu().numpy()
+    indptr, indices = point_indices_in_boxes(host_xyz, boxes.detach().cpu().double().numpy(), margin)
     counts = np.diff(indptr)
     box_of = np.repeat(np.arange(p), counts)
     seed = int(torch.randint(2 ** 62, (1,), generator=generator))
@@ -186,11 +190,13 @@ class BoxRefiner(nn.Module):
 
     def features(self, points: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor,
                  log_prior: torch.Tensor, generator: torch.Generator | None = None,
-                 branches: tuple[str, ...] = ("box",)) -> tuple[list[torch.Tensor], torch.Tensor]:
+                 branches: tuple[str, ...] = ("box",), host_xyz: np.ndarray | None = None
+                 ) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The per-box features of each of ``branches`` (``box``: the residuals' point network,
-        ``score``: the IoU score's) from the same points, and whether a box has any point."""
+        ``score``: the IoU score's) from the same points, and whether a box has any point
+        (``host_xyz``: see :func:`roi_points`)."""
         cfg = self.cfg
-        loc, valid = roi_points(points, boxes, cfg.margin, cfg.points, generator)
+        loc, valid = roi_points(points, boxes, cfg.margin, cfg.points, generator, host_xyz)
         half = boxes[:, None, 3:6] / 2 + cfg.margin
         feat = torch.cat([loc, loc / half], -1)  # (P, K, 6)
         n = valid.sum(1, keepdim=True).to(feat.dtype)
@@ -222,8 +228,10 @@ class BoxRefiner(nn.Module):
             target = encode_targets(props_t, torch.as_tensor(b[idx], dtype=torch.float32, device=dev))
             cls_t = torch.as_tensor(c[idx], dtype=torch.long, device=dev)
             scored = self.iou_mlp is not None
+            host = pts[:, :3].detach().cpu().numpy()  # once per cloud, for both point lookups
             gs, has = self.features(pts, props_t, cls_t, log_prior,
-                                    branches=("box", "score") if scored else ("box",))
+                                    branches=("box", "score") if scored else ("box",),
+                                    host_xyz=host)
             g = gs[0]
             if not bool(has.any()):
                 continue
@@ -235,11 +243,10 @@ class BoxRefiner(nn.Module):
                 # what the refined box is worth: its 3-D IoU with the object, PV-RCNN's target
                 # (IoU - 0.25) / 0.5 clipped to [0, 1]; background proposals (nothing within
                 # them) teach the score what no object looks like
-                bg, bg_cls = background_proposals(pts[:, :3].cpu().numpy(), b, c, prior,
-                                                  len(props), rng)
+                bg, bg_cls = background_proposals(host, b, c, prior, len(props), rng)
                 (gb,), hb = self.features(pts, torch.as_tensor(bg, dtype=torch.float32, device=dev),
                                           torch.as_tensor(bg_cls, device=dev), log_prior,
-                                          branches=("score",))
+                                          branches=("score",), host_xyz=host)
                 refined = decode(props_t, res).detach()[has].double().cpu().numpy()
                 iou = iou_pairs(refined, b[idx][has.cpu().numpy()], "3d")
                 target_iou = np.concatenate([np.clip((iou - 0.25) / 0.5, 0.0, 1.0),
