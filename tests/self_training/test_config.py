@@ -88,3 +88,16 @@ def test_detector_preset_is_a_preset_name_or_a_training_yaml(tmp_path):
     path.write_text("preset: quick\ndetector: {refiner: {iou_score: true}}\n")
     cfg = RunConfig(detector_preset=str(path))  # accepted: the run trains with it
     assert load_config(cfg.detector_preset).detector.refiner.iou_score
+
+
+def test_method_max_cycles_caps_the_loop():
+    st = SelfTrainingConfig(max_cycles=3, min_cycles=2)
+    assert MethodConfig("FAST3D").loop_config(st) is st  # inherits the run's cycles
+    one = MethodConfig("FAST3D w/o TTA", tta=False, max_cycles=1).loop_config(st)
+    assert (one.max_cycles, one.min_cycles) == (1, 1)  # min_cycles capped, so the config is valid
+    assert one.epochs_per_cycle == st.epochs_per_cycle
+    with pytest.raises(ConfigError, match="max_cycles"):
+        MethodConfig("FAST3D", max_cycles=0)
+    cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D"},
+                                                   {"name": "no TTA", "tta": False, "max_cycles": 1}]})
+    assert cfg.methods[1].max_cycles == 1

@@ -156,11 +156,22 @@ class MethodConfig:
     :attr:`SelfTrainingConfig.epochs_per_cycle` (default 4, Sec. 4.1). The paper's 4 epochs are
     passes over ~200 Waymo sequences; over the embedded benchmark's few target frames they are
     far fewer optimiser steps, which a row with more epochs measures"""
+    max_cycles: int | None = None
+    """most self-training cycles of this method (count); ``None``: the run's
+    :attr:`SelfTrainingConfig.max_cycles`. Lets ablations stop after the cycle they are compared
+    at (the run's ``min_cycles`` is capped at it)"""
 
     def __post_init__(self) -> None:
-        if self.epochs_per_cycle is not None and self.epochs_per_cycle < 1:
-            raise ConfigError(f"methods[{self.name!r}].epochs_per_cycle must be >= 1 or null, "
-                              f"got {self.epochs_per_cycle}")
+        for key in ("epochs_per_cycle", "max_cycles"):
+            v = getattr(self, key)
+            if v is not None and v < 1:
+                raise ConfigError(f"methods[{self.name!r}].{key} must be >= 1 or null, got {v}")
+
+    def loop_config(self, st: SelfTrainingConfig) -> SelfTrainingConfig:
+        """The run's self-training settings with this method's own cycle limit applied."""
+        if self.max_cycles is None:
+            return st
+        return replace(st, max_cycles=self.max_cycles, min_cycles=min(st.min_cycles, self.max_cycles))
 
 
 FAST3D = MethodConfig("FAST3D")

@@ -270,7 +270,7 @@ class Run:
 
     # ------------------------------------------------------------------ methods
     def self_training(self, head: str, method: MethodConfig, so_model: Path) -> dict:
-        st = self.cfg.self_training
+        st = method.loop_config(self.cfg.self_training)
         base = f"{head}/{_slug(method.name)}"
         quality: dict = {}
 

@@ -24,6 +24,9 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
     own = [f"{m.name}: {m.epochs_per_cycle}" for m in cfg.methods if m.epochs_per_cycle]
     if own:
         notes.append("Epochs per cycle set per method: " + ", ".join(own) + ".")
+    capped = [f"{m.name}: {m.max_cycles}" for m in cfg.methods if m.max_cycles]
+    if capped:
+        notes.append("Most cycles set per method: " + ", ".join(capped) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
