@@ -19,6 +19,9 @@ def test_presets_and_roundtrip():
     assert quick.fully_supervised and not quick.statistical_normalization
     assert {m.labels for m in full.methods} == {"fast3d", "naive", "kalman"}
     assert full.statistical_normalization and len(full.detector_heads) == 2
+    # ablations stop after the cycle they are compared at; FAST3D and the baselines do not
+    assert {m.name: m.max_cycles for m in full.methods if m.max_cycles} == {
+        m.name: 1 for m in full.methods if m.name.startswith("FAST3D ")}
     for cfg in PRESETS.values():
         d = config_to_dict(cfg)
         back = config_from_dict(RunConfig, yaml.safe_load(yaml.safe_dump(d)))

@@ -177,10 +177,14 @@ class MethodConfig:
 FAST3D = MethodConfig("FAST3D")
 BASELINES = (MethodConfig("Naive ST", labels="naive"),
              MethodConfig("Kalman tracker", labels="kalman"))
-ABLATIONS = (MethodConfig("FAST3D w/o TTA", tta=False),
-             MethodConfig("FAST3D w/o recovery", recovery=False),
-             MethodConfig("FAST3D w/o backward completion", backward_completion=False),
-             MethodConfig("FAST3D zero flow", flow="zero"))
+#: each ablation trains one cycle and is compared with FAST3D's first cycle: at the embedded
+#: benchmark's scale FAST3D's second cycle adds nothing (held-out Vehicle AP_3D@0.7 71.2 / 68.3
+#: after cycle 1, 70.6 / 66.5 after cycle 2; benchmarks/results/run.md, session 19), and one
+#: cycle instead of up to three (the `full` preset's max_cycles) saves two re-trainings each
+ABLATIONS = (MethodConfig("FAST3D w/o TTA", tta=False, max_cycles=1),
+             MethodConfig("FAST3D w/o recovery", recovery=False, max_cycles=1),
+             MethodConfig("FAST3D w/o backward completion", backward_completion=False, max_cycles=1),
+             MethodConfig("FAST3D zero flow", flow="zero", max_cycles=1))
 
 
 @dataclass(frozen=True)
