@@ -99,6 +99,7 @@ def test_method_max_cycles_caps_the_loop():
     one = MethodConfig("FAST3D w/o TTA", tta=False, max_cycles=1).loop_config(st)
     assert (one.max_cycles, one.min_cycles) == (1, 1)  # min_cycles capped, so the config is valid
     assert one.epochs_per_cycle == st.epochs_per_cycle
+    assert MethodConfig("FAST3D 12", epochs_per_cycle=12).loop_config(st).epochs_per_cycle == 12
     with pytest.raises(ConfigError, match="max_cycles"):
         MethodConfig("FAST3D", max_cycles=0)
     cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D"},

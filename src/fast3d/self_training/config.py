@@ -168,10 +168,14 @@ class MethodConfig:
                 raise ConfigError(f"methods[{self.name!r}].{key} must be >= 1 or null, got {v}")
 
     def loop_config(self, st: SelfTrainingConfig) -> SelfTrainingConfig:
-        """The run's self-training settings with this method's own cycle limit applied."""
-        if self.max_cycles is None:
-            return st
-        return replace(st, max_cycles=self.max_cycles, min_cycles=min(st.min_cycles, self.max_cycles))
+        """The run's self-training settings with this method's own epochs per cycle and cycle
+        limit applied (``None`` keeps the run's)."""
+        if self.epochs_per_cycle is not None:
+            st = replace(st, epochs_per_cycle=self.epochs_per_cycle)
+        if self.max_cycles is not None:
+            st = replace(st, max_cycles=self.max_cycles,
+                         min_cycles=min(st.min_cycles, self.max_cycles))
+        return st
 
 
 FAST3D = MethodConfig("FAST3D")

@@ -289,9 +289,7 @@ class Run:
             return labels
 
         def train(model: Path, labels, cycle: int):
-            epochs = (st.epochs_per_cycle if method.epochs_per_cycle is None
-                      else method.epochs_per_cycle)
-            cfg = S.retrain_config(so_model, epochs, st.lr, self.cfg.seed + cycle,
+            cfg = S.retrain_config(so_model, st.epochs_per_cycle, st.lr, self.cfg.seed + cycle,
                                    st.refit_size_prior)
             samples = self.samples("target_train", labels)
             return self.train_stage(f"{base}/cycle{cycle}/train", samples, cfg, init_from=model)
