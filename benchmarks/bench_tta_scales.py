@@ -57,9 +57,11 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2, help="every N-th frame")
     ap.add_argument("--min-points", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--horizontal", action="store_true",
+                    help="scale x and y only (TTAConfig.vertical off), not the paper's uniform scaling")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = TTAConfig()
+    cfg = TTAConfig(vertical=not args.horizontal)
     det = load_detector(args.model, "cpu")
     ds = open_dataset(args.data)
     rows: dict[tuple[str, str], list] = {}
@@ -71,8 +73,8 @@ def main() -> None:
         n_frames += len(frames)
         per_scale = []
         for s in cfg.scales:
-            out = det.detect(frames if s == 1.0 else [scale_frame(f, s) for f in frames])
-            per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s)) for d in out])
+            out = det.detect(frames if s == 1.0 else [scale_frame(f, s, cfg.vertical) for f in frames])
+            per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, cfg.vertical)) for d in out])
         for i, f in enumerate(frames):
             g = f.boxes
             tagged = [p[i].with_(track_ids=np.full(len(p[i]), k))  # the scale index as a tag

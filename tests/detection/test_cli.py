@@ -49,6 +49,10 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
+    flat = tmp_path / "dets_xy"  # TTA scaling x and y only: same files, heights never rescaled
+    assert main(["detect", "--model", str(run), "--data", str(dataset), "--out", str(flat),
+                 "--tta", "--tta-horizontal", "--tta-threshold", "0.0", "--threads", "1"]) == 0
+    assert len(read_sequence_boxes(sorted(flat.glob("*.npz"))[0])[1]) == 3
     # fine-tuning: the model's (tiny) detector replaces the preset's (but for the second stage
     # the preset enables, added), the training settings are the preset's, and the weights start
     # from the model's

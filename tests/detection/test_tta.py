@@ -65,3 +65,42 @@ def test_tta_config_checks():
         TTAConfig(scales=(0.0, 1.0))
     with pytest.raises(ConfigError):
         TTAConfig(score_threshold=1.5)
+
+
+class HeightPriorDetector:
+    """Sees the object's extent along x and its height (z), and reports a box of them: a 1.5 m
+    tall object is only found (score 0.9) when it still looks 1.5 m tall."""
+
+    def detect(self, frames):
+        out = []
+        for f in frames:
+            p = f.points
+            length, height = np.ptp(p[:, 0]), np.ptp(p[:, 2])
+            score = 0.9 if abs(height - 1.5) < 0.05 and abs(length - 4.0) < 0.1 else 0.5
+            out.append(Boxes(np.array([[p[:, 0].mean(), 0, p[:, 2].mean(), length, 1.6, height, 0.0]]),
+                             np.array(["Vehicle"]), scores=np.array([score])))
+        return out
+
+
+def _tall_frame():
+    """A 5 m long, 1.5 m tall column of points from x = 10 to 15, z = -1.5 to 0."""
+    x, z = np.meshgrid(np.linspace(10.0, 15.0, 20), np.linspace(-1.5, 0.0, 6))
+    pts = np.column_stack([x.ravel(), np.zeros(x.size), z.ravel(), np.ones(x.size)]).astype(np.float32)
+    return Frame(pts, np.eye(4), 0.0, "s", 0, point_features=("intensity",))
+
+
+def test_scale_frame_horizontal_keeps_height():
+    f = scale_frame(_tall_frame(), 0.8, vertical=False)
+    np.testing.assert_allclose(f.points[:, :2], _tall_frame().points[:, :2] * 0.8, rtol=1e-6)
+    np.testing.assert_array_equal(f.points[:, 2:], _tall_frame().points[:, 2:])
+
+
+def test_tta_horizontal_finds_object_a_uniform_scaling_shrinks():
+    # uniform 0.8 makes the object 4 m long but 1.2 m tall: the height prior rejects it
+    (uniform,) = detect_tta(HeightPriorDetector(), [_tall_frame()], TTAConfig())
+    assert len(uniform) == 0
+    (flat,) = detect_tta(HeightPriorDetector(), [_tall_frame()], TTAConfig(vertical=False))
+    assert len(flat) == 1 and flat.scores[0] == pytest.approx(0.9)
+    b = flat.boxes[0]
+    np.testing.assert_allclose([b[0], b[3]], [12.5, 5.0], rtol=1e-6)  # x and length back by 1 / 0.8
+    np.testing.assert_allclose([b[2], b[5]], [-0.75, 1.5], rtol=1e-6)  # z and height unchanged

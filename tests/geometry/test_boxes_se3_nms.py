@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from fast3d.geometry import (bev_corners, compose, corners, invert, make_pose, nms_bev,
-                             pose_from_xyz_yaw, relative_pose, rotation_z, transform_boxes,
+                             pose_from_xyz_yaw, relative_pose, rotation_z, scale_boxes,
+                             transform_boxes,
                              transform_points, wrap_yaw, yaw_difference, yaw_of)
 
 
@@ -65,3 +66,11 @@ def test_nms_keeps_best_and_respects_classes():
     assert nms_bev(np.zeros((0, 7)), np.zeros(0), 0.5).size == 0
     with pytest.raises(ValueError, match="scores"):
         nms_bev(boxes, scores[:2], 0.5)
+
+
+def test_scale_boxes_uniform_and_horizontal():
+    b = np.array([[10.0, -4.0, -1.0, 4.0, 2.0, 1.5, 0.3]])
+    np.testing.assert_allclose(scale_boxes(b, 1.25), [[12.5, -5.0, -1.25, 5.0, 2.5, 1.875, 0.3]])
+    np.testing.assert_allclose(scale_boxes(b, 1.25, vertical=False),
+                               [[12.5, -5.0, -1.0, 5.0, 2.5, 1.5, 0.3]])
+    np.testing.assert_array_equal(b, [[10.0, -4.0, -1.0, 4.0, 2.0, 1.5, 0.3]])  # input untouched

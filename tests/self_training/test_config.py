@@ -105,3 +105,9 @@ def test_method_max_cycles_caps_the_loop():
     cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D"},
                                                    {"name": "no TTA", "tta": False, "max_cycles": 1}]})
     assert cfg.methods[1].max_cycles == 1
+
+
+def test_method_tta_vertical_from_yaml():
+    cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D"},
+                                                   {"name": "FAST3D xy", "tta_vertical": False}]})
+    assert cfg.methods[0].tta_vertical is True and cfg.methods[1].tta_vertical is False

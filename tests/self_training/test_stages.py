@@ -93,3 +93,12 @@ def test_methods_of_an_older_run_folder_lack_settings_added_since():
     assert EXTENDS["methods"](old, new)  # None inherits the run's setting, as the old code did
     assert not EXTENDS["methods"](old, [dict(new[0], epochs_per_cycle=12)])  # a real change
     assert not EXTENDS["methods"](new, old)  # a setting the folder has is not dropped silently
+
+
+def test_a_bool_setting_added_since_matches_its_default():
+    from fast3d.self_training.config import FAST3D, config_to_dict
+    from fast3d.self_training.run import EXTENDS
+    new = [config_to_dict(FAST3D)]
+    old = [{k: v for k, v in new[0].items() if k != "tta_vertical"}]  # written before it existed
+    assert new[0]["tta_vertical"] is True and EXTENDS["methods"](old, new)
+    assert not EXTENDS["methods"](old, [dict(new[0], tta_vertical=False)])

@@ -19,6 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "keep score >= 0.8 (Sec. 3.1)")
     parser.add_argument("--tta-threshold", type=float, default=None,
                         help="score kept after TTA (default 0.8, Sec. 3.1)")
+    parser.add_argument("--tta-horizontal", action="store_true",
+                        help="with --tta: scale x and y only, keeping z (not in the paper)")
     parser.add_argument("--sequences", nargs="+", help="only these sequence ids")
     parser.add_argument("--batch-size", type=int, default=4, help="frames per forward pass")
     add_torch_arguments(parser)
@@ -30,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import time
+    from dataclasses import replace
 
     apply_threads(args)
 
@@ -41,7 +44,9 @@ def run(args: argparse.Namespace) -> int:
     det = load_detector(args.model, device=args.device, batch_size=args.batch_size)
     tta = None
     if args.tta:
-        tta = TTAConfig() if args.tta_threshold is None else TTAConfig(score_threshold=args.tta_threshold)
+        tta = TTAConfig(vertical=not args.tta_horizontal)
+        if args.tta_threshold is not None:
+            tta = replace(tta, score_threshold=args.tta_threshold)
     bar = tqdm(desc="detect", unit="frame")
     t0 = time.perf_counter()
     paths = detect_dataset(det, args.data, args.out, tta=tta, sequences=args.sequences,

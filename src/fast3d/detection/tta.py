@@ -1,7 +1,8 @@
 """Three-scale test-time augmentation (Sec. 3.1).
 
 The source model is run on the point cloud scaled about the sensor origin by 0.8, 1.0 and 1.2;
-boxes found at scale ``s`` are mapped back by ``1 / s``, the three sets are merged by per-class
+boxes found at scale ``s`` are mapped back by ``1 / s`` (:attr:`TTAConfig.vertical` off: x and y
+only), the three sets are merged by per-class
 rotated BEV NMS and only detections with confidence >= 0.8 are kept, the initial high-confidence
 detections FAST3D propagates with scene flow. Shrinking the cloud lets a detector with a small
 size prior (e.g. KITTI anchors) find larger target objects, and vice versa.
@@ -29,6 +30,12 @@ class TTAConfig:
     """per-class BEV IoU above which merged boxes suppress each other (the paper gives none)."""
     score_threshold: float = 0.8
     """confidence kept after merging (Sec. 3.1)."""
+    vertical: bool = True
+    """scale the points' height too: the paper's uniform scaling of the cloud (Sec. 3.1).
+    ``False``: only x and y are scaled (not in the paper), and the boxes' z and height are kept;
+    for a domain shift that changes objects' footprints more than their heights (the embedded
+    target's pedestrians are 1.30 x as wide as the source's at the same height, its vehicles
+    1.18 x as long and 1.27 x as wide, 1.07 x as tall)."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):
@@ -37,10 +44,11 @@ class TTAConfig:
             raise ConfigError("TTA nms_iou and score_threshold must lie in [0, 1]")
 
 
-def scale_frame(frame: Frame, factor: float) -> Frame:
-    """``frame`` with its points' x, y, z scaled by ``factor`` about the sensor origin."""
+def scale_frame(frame: Frame, factor: float, vertical: bool = True) -> Frame:
+    """``frame`` with its points' x, y, z (``vertical=False``: x, y) scaled by ``factor`` about
+    the sensor origin."""
     pts = frame.points.copy()
-    pts[:, :3] *= np.float32(factor)
+    pts[:, :3 if vertical else 2] *= np.float32(factor)
     return replace(frame, points=pts, boxes=None)
 
 
@@ -58,6 +66,6 @@ def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConf
     """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
     per_scale = []
     for s in cfg.scales:
-        dets = detector.detect(frames if s == 1.0 else [scale_frame(f, s) for f in frames])
-        per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s)) for d in dets])
+        dets = detector.detect(frames if s == 1.0 else [scale_frame(f, s, cfg.vertical) for f in frames])
+        per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, cfg.vertical)) for d in dets])
     return [merge_detections([p[i] for p in per_scale], cfg) for i in range(len(frames))]

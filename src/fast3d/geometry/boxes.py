@@ -98,8 +98,10 @@ def transform_boxes(boxes, pose) -> np.ndarray:
     return b
 
 
-def scale_boxes(boxes, factor: float) -> np.ndarray:
-    """Scale boxes about the origin (centres and sizes by ``factor``, yaw unchanged)."""
+def scale_boxes(boxes, factor: float, vertical: bool = True) -> np.ndarray:
+    """Scale boxes about the origin (centres and sizes by ``factor``, yaw unchanged); with
+    ``vertical=False`` only the horizontal ones (x, y, length, width), z and height unchanged."""
     b = as_boxes(boxes).copy()
-    b[:, 0:6] *= float(factor)
+    cols = [0, 1, 2, 3, 4, 5] if vertical else [0, 1, 3, 4]
+    b[:, cols] *= float(factor)
     return b

@@ -7,7 +7,8 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
                                       fast3d.flow.io folder, as `fast3d flow` writes)
     <head>/so/train, so/eval          source-only model, scored on target val (lower bound)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
-    <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1)
+    <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1;
+                                      detect_tta_xy: TTA without vertical scaling)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
     <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, AdamW peak 1e-3)
     <head>/<method>/cycle<k>/eval     scored on target val
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 from ..errors import Fast3DError
@@ -38,10 +39,11 @@ SPLITS = ("source_train", "source_val", "target_train", "target_val")
 
 def _same_method(old: dict, new: dict | None) -> bool:
     """Whether a method of a finished run is unchanged; a key the folder's config lacks (a
-    setting added to :class:`MethodConfig` since) matches where the new value is ``None``, the
-    convention for "inherit the run's setting", which is what the older code did."""
+    setting added to :class:`MethodConfig` since) matches where the new value is the setting's
+    default, which is what the older code did (``None`` for "inherit the run's setting")."""
+    defaults = {f.name: f.default for f in fields(MethodConfig)}
     return new is not None and set(old) <= set(new) and all(
-        old.get(k) == v if k in old else v is None for k, v in new.items())
+        old.get(k) == v if k in old else v == defaults.get(k) for k, v in new.items())
 
 
 def _adds_methods(old, new) -> bool:
@@ -212,13 +214,15 @@ class Run:
         from ..detection import load_detector
         return load_detector(model, self.cfg.device, calibrated=calibrated)
 
-    def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None) -> Path:
-        """Detections of the target training split; with ``fit_labels`` (the folder of the
-        pseudo-labels ``model`` was re-trained on) the model's calibration is refitted on them
-        first (:func:`.steps.self_calibrate`)."""
+    def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None,
+                     vertical: bool = True) -> Path:
+        """Detections of the target training split (``vertical``: :attr:`TTAConfig.vertical`);
+        with ``fit_labels`` (the folder of the pseudo-labels ``model`` was re-trained on) the
+        model's calibration is refitted on them first (:func:`.steps.self_calibrate`)."""
         from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
-        tcfg = TTAConfig(score_threshold=0.0) if tta else TTAConfig(scales=(1.0,), score_threshold=0.0)
+        tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical) if tta
+                else TTAConfig(scales=(1.0,), score_threshold=0.0))
         seqs = self.split("target_train")
 
         def work(d: Path):
@@ -276,13 +280,16 @@ class Run:
 
         def make_labels(model: Path, cycle: int):
             if cycle == 1:
-                det = self.detect_stage(f"{head}/so/detect_{'tta' if method.tta else '1x'}", model, method.tta)
+                kind = ("tta" if method.tta_vertical else "tta_xy") if method.tta else "1x"
+                det = self.detect_stage(f"{head}/so/detect_{kind}", model, method.tta,
+                                        vertical=method.tta_vertical)
             else:
                 prev = f"{base}/cycle{cycle - 1}/labels"
                 fit = (self.out / prev / self.store.result(prev)["final_stage"]
                        if st.recalibrate else None)
                 det = self.detect_stage(f"{base}/cycle{cycle}/detect", model,
-                                        method.tta and method.tta_cycles == "all", fit)
+                                        method.tta and method.tta_cycles == "all", fit,
+                                        vertical=method.tta_vertical)
             labels, res = self.labels_stage(f"{base}/cycle{cycle}/labels", det, method)
             stages = res.get("stages") or list(res.get("quality", {}))
             quality[f"cycle{cycle}"] = self.quality(f"{base}/cycle{cycle}/labels", stages)
