@@ -49,10 +49,6 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
-    flat = tmp_path / "dets_xy"  # TTA scaling x and y only: same files, heights never rescaled
-    assert main(["detect", "--model", str(run), "--data", str(dataset), "--out", str(flat),
-                 "--tta", "--tta-horizontal", "--tta-threshold", "0.0", "--threads", "1"]) == 0
-    assert len(read_sequence_boxes(sorted(flat.glob("*.npz"))[0])[1]) == 3
     # fine-tuning: the model's (tiny) detector replaces the preset's (but for the second stage
     # the preset enables, added), the training settings are the preset's, and the weights start
     # from the model's
@@ -100,3 +96,21 @@ def test_bad_input_exits_2(tmp_path, dataset, capsys):
     assert main(["train", "--data", str(dataset), "--device", "tpu", "--out",
                  str(tmp_path / "r")]) == 2
     assert main(["calibrate", "--model", str(tmp_path / "nope"), "--data", str(dataset)]) == 2
+
+
+def test_detect_tta_settings_reach_the_detector(tmp_path, monkeypatch, capsys):
+    import fast3d.detection
+    import fast3d.detection.infer
+    seen = []
+    monkeypatch.setattr(fast3d.detection, "load_detector", lambda *a, **k: object())
+    monkeypatch.setattr(fast3d.detection.infer, "detect_dataset",
+                        lambda det, data, out, tta=None, **k: seen.append(tta) or [])
+    base = ["detect", "--model", "m", "--data", "d", "--out", str(tmp_path / "o"), "--threads", "1"]
+    assert main(base + ["--tta"]) == 0
+    assert main(base + ["--tta", "--tta-horizontal", "--tta-threshold", "0.5"]) == 0
+    assert main(base) == 0
+    assert seen[0].vertical and seen[0].score_threshold == 0.8
+    assert not seen[1].vertical and seen[1].score_threshold == 0.5
+    assert seen[2] is None
+    assert main(base + ["--tta-horizontal"]) == 2  # meaningless without --tta: refused
+    assert "--tta-horizontal needs --tta" in capsys.readouterr().err

@@ -102,3 +102,6 @@ def test_a_bool_setting_added_since_matches_its_default():
     old = [{k: v for k, v in new[0].items() if k != "tta_vertical"}]  # written before it existed
     assert new[0]["tta_vertical"] is True and EXTENDS["methods"](old, new)
     assert not EXTENDS["methods"](old, [dict(new[0], tta_vertical=False)])
+    # before tta_cycles existed TTA ran in every cycle, which is not its default: refused
+    older = [{k: v for k, v in old[0].items() if k != "tta_cycles"}]
+    assert not EXTENDS["methods"](older, new)

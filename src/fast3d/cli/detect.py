@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..errors import ConfigError
 from .torch_args import add_torch_arguments, apply_threads
 
 HELP = "detect objects in every frame of a dataset with a trained model (optional 3-scale TTA)"
@@ -20,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tta-threshold", type=float, default=None,
                         help="score kept after TTA (default 0.8, Sec. 3.1)")
     parser.add_argument("--tta-horizontal", action="store_true",
-                        help="with --tta: scale x and y only, keeping z (not in the paper)")
+                        help="with --tta: scale x and y only, keeping z and the boxes' heights "
+                             "(not in the paper)")
     parser.add_argument("--sequences", nargs="+", help="only these sequence ids")
     parser.add_argument("--batch-size", type=int, default=4, help="frames per forward pass")
     add_torch_arguments(parser)
@@ -34,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
+    if args.tta_horizontal and not args.tta:
+        raise ConfigError("fast3d detect: --tta-horizontal needs --tta")
     apply_threads(args)
 
     from tqdm import tqdm

@@ -33,9 +33,11 @@ class TTAConfig:
     vertical: bool = True
     """scale the points' height too: the paper's uniform scaling of the cloud (Sec. 3.1).
     ``False``: only x and y are scaled (not in the paper), and the boxes' z and height are kept;
-    for a domain shift that changes objects' footprints more than their heights (the embedded
-    target's pedestrians are 1.30 x as wide as the source's at the same height, its vehicles
-    1.18 x as long and 1.27 x as wide, 1.07 x as tall)."""
+    for a domain shift that changes objects' footprints more than their heights. The embedded
+    target's pedestrians are 1.30 x as wide as the source's and as tall (0.86 / 0.66 m wide,
+    1.73 / 1.76 m tall, :mod:`fast3d.simulator.presets`), its labelled vehicles 1.22 x as long,
+    1.28 x as wide and 1.16 x as tall (measured means 4.73 x 2.08 x 1.76 against 3.87 x 1.63 x
+    1.52 m, benchmarks/results/run.md, session 13)."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):

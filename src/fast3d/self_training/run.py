@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 from ..errors import Fast3DError
@@ -39,11 +39,15 @@ SPLITS = ("source_train", "source_val", "target_train", "target_val")
 
 def _same_method(old: dict, new: dict | None) -> bool:
     """Whether a method of a finished run is unchanged; a key the folder's config lacks (a
-    setting added to :class:`MethodConfig` since) matches where the new value is the setting's
-    default, which is what the older code did (``None`` for "inherit the run's setting")."""
-    defaults = {f.name: f.default for f in fields(MethodConfig)}
+    setting added to :class:`MethodConfig` since) matches only where the new value is what the
+    older code did (:data:`IMPLIED`); any other missing key is a change."""
     return new is not None and set(old) <= set(new) and all(
-        old.get(k) == v if k in old else v == defaults.get(k) for k, v in new.items())
+        old.get(k) == v if k in old else k in IMPLIED and v == IMPLIED[k] for k, v in new.items())
+
+
+#: MethodConfig settings added after run folders were written -> the value the code before them
+#: behaved as (``tta_cycles`` is absent: before it, TTA ran in every cycle, not the default)
+IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True}
 
 
 def _adds_methods(old, new) -> bool:
