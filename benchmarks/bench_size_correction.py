@@ -11,7 +11,8 @@ computation.)
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_size_correction.py --run runs/x --top-k 3 6 1000
+    .venv/bin/python benchmarks/bench_size_correction.py --run runs/x --top-k 3 6 1000 \
+        [--detections so/detect_tta_xy]
 """
 
 from __future__ import annotations
@@ -49,11 +50,14 @@ def main() -> None:
     ap.add_argument("--run", type=Path, required=True)
     ap.add_argument("--head", default="center")
     ap.add_argument("--top-k", type=int, nargs="+", default=[3, 6, 1000])
+    ap.add_argument("--detections", default="so/detect_tta",
+                    help="the run's detection stage under <head>/ (so/detect_tta_xy: a method "
+                         "with MethodConfig.tta_vertical off)")
     args = ap.parse_args()
     ds = open_dataset(args.run / "data/target_train/dataset")
     ids = ds.sequence_ids()
     frames = [S.frames_of(ds.sequence(s)) for s in ids]
-    dets = S.read_box_folder(args.run / args.head / "so/detect_tta/detections", ids)
+    dets = S.read_box_folder(args.run / args.head / args.detections / "detections", ids)
     flows = [S.read_split_flows(args.run / "flow/icp/flows", ds.sequence(s), fr)
              for s, fr in zip(ids, frames)]
     gt = [f.boxes for fr in frames for f in fr]

@@ -37,7 +37,11 @@ class TTAConfig:
     target's pedestrians are 1.30 x as wide as the source's and as tall (0.86 / 0.66 m wide,
     1.73 / 1.76 m tall, :mod:`fast3d.simulator.presets`), its labelled vehicles 1.22 x as long,
     1.28 x as wide and 1.16 x as tall (measured means 4.73 x 2.08 x 1.76 against 3.87 x 1.63 x
-    1.52 m, benchmarks/results/run.md, session 13)."""
+    1.52 m, benchmarks/results/run.md, session 13). Measured there (session 21, `full` source
+    model, one cycle, held-out sets 704 / 705): Pedestrian AP_3D@0.5 64.1 / 56.1 -> 65.1 / 62.1,
+    Vehicle AP_3D@0.7 71.1 / 68.3 -> 68.0 / 68.5; vehicles scaled in x and y only keep their
+    target height, and fewer pass the 0.8 threshold. So the paper's uniform scaling stays the
+    default."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):

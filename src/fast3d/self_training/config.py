@@ -140,7 +140,8 @@ class MethodConfig:
     """three-scale test-time augmentation (0.8, 1.0, 1.2; Sec. 3.1); off: one scale"""
     tta_vertical: bool = True
     """TTA scales the cloud's height too (the paper's uniform scaling, Sec. 3.1); ``False``: x
-    and y only (:attr:`fast3d.detection.TTAConfig.vertical`, not in the paper)"""
+    and y only (:attr:`fast3d.detection.TTAConfig.vertical`, not in the paper; measured there:
+    pedestrians gain, vehicles lose)"""
     tta_cycles: Literal["first", "all"] = "first"
     """where TTA runs: ``first``: on the source model only, as Sec. 3.1 states ("we feed
     Phi_src with three scales") to overcome the source size bias; ``all``: in every cycle. With

@@ -17,7 +17,8 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
              f"{sim.frames} frames each.",
              f"Self-training: {st.epochs_per_cycle} epochs per cycle at learning rate {st.lr} "
              f"(the detection package's AdamW with a one-cycle schedule peaking there), at most "
-             f"{st.max_cycles} cycles; stop when consecutive cycles' pseudo-labels agree at F1 >= "
+             f"{st.max_cycles} cycle{'s' if st.max_cycles != 1 else ''}; stop when consecutive "
+             f"cycles' pseudo-labels agree at F1 >= "
              f"{st.converged_agreement} (label-free rule; the paper only says 'until convergence').",
              "Pseudo-label precision / recall use the target training ground truth, for this "
              "report only; the pipeline never reads target labels."]
@@ -27,6 +28,10 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
     capped = [f"{m.name}: {m.max_cycles}" for m in cfg.methods if m.max_cycles]
     if capped:
         notes.append("Most cycles set per method: " + ", ".join(capped) + ".")
+    flat = [m.name for m in cfg.methods if m.tta and not m.tta_vertical]
+    if flat:
+        notes.append("TTA scales the points' x and y only, not their height (not in the paper): "
+                     + ", ".join(flat) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
