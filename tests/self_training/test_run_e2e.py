@@ -47,7 +47,7 @@ def patched(monkeypatch):
     monkeypatch.setattr(R.Run, "train_cfg", lambda self, head: TINY)
     orig = R.Run.detect_stage
 
-    def detect_stage(self, name, model, tta, fit_labels=None):
+    def detect_stage(self, name, model, tta, fit_labels=None, vertical=True):
         return orig(self, name, model, False, fit_labels)  # noisy GT has no scaled versions
     monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _NoisyGT())
     monkeypatch.setattr(R.Run, "detect_stage", detect_stage)
@@ -146,21 +146,23 @@ def test_run_with_imported_models(tmp_path, patched, monkeypatch):
         R.run_main(bad, tmp_path / "run2", log=lambda m: None, progress=False)
 
 
-@pytest.mark.parametrize("when", ["first", "all"])
-def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeypatch, when):
+@pytest.mark.parametrize("when,vertical", [("first", True), ("all", True), ("all", False)])
+def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeypatch, when, vertical):
     calls = []
     patched_detect = R.Run.detect_stage
 
-    def recording(self, name, model, tta, fit_labels=None):
-        calls.append((name, tta))
-        return patched_detect(self, name, model, tta, fit_labels)
+    def recording(self, name, model, tta, fit_labels=None, vertical=True):
+        calls.append((name, tta, vertical))
+        return patched_detect(self, name, model, tta, fit_labels, vertical)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
-    cfg = replace(_cfg(), methods=(replace(FAST3D, flow="zero", tta_cycles=when),),
+    method = replace(FAST3D, flow="zero", tta_cycles=when, tta_vertical=vertical)
+    cfg = replace(_cfg(), methods=(method,),
                   self_training=SelfTrainingConfig(max_cycles=2, min_cycles=2, epochs_per_cycle=1),
                   fully_supervised=False)
     R.run_main(cfg, tmp_path / "run", log=lambda m: None, progress=False)
-    assert calls[0] == ("center/so/detect_tta", True)
-    assert calls[1] == ("center/fast3d/cycle2/detect", when == "all")
+    # a method whose TTA keeps the height gets its own source-model detections
+    assert calls[0] == ("center/so/detect_tta" + ("" if vertical else "_xy"), True, vertical)
+    assert calls[1] == ("center/fast3d/cycle2/detect", when == "all", vertical)
 
 
 @pytest.mark.parametrize("recalibrate", [True, False])
