@@ -104,3 +104,22 @@ def test_tta_horizontal_finds_object_a_uniform_scaling_shrinks():
     b = flat.boxes[0]
     np.testing.assert_allclose([b[0], b[3]], [12.5, 5.0], rtol=1e-6)  # x and length back by 1 / 0.8
     np.testing.assert_allclose([b[2], b[5]], [-0.75, 1.5], rtol=1e-6)  # z and height unchanged
+
+
+class TwoClassDetector(HeightPriorDetector):
+    """:class:`HeightPriorDetector`'s box, reported as a Vehicle and as a Pedestrian."""
+
+    def detect(self, frames):
+        return [Boxes.concatenate([b, b.with_(classes=np.array(["Pedestrian"]),
+                                               boxes=b.boxes + [0, 50, 0, 0, 0, 0, 0])])
+                for b in super().detect(frames)]
+
+
+def test_tta_horizontal_for_some_classes_only():
+    cfg = TTAConfig(horizontal_classes=("Pedestrian",))
+    (m,) = detect_tta(TwoClassDetector(), [_tall_frame()], cfg)
+    # only the pedestrian comes from the x-y scaling, where the height prior finds the object
+    assert m.classes.tolist() == ["Pedestrian"]
+    np.testing.assert_allclose(m.boxes[0, [3, 5]], [5.0, 1.5], rtol=1e-6)
+    (both,) = detect_tta(TwoClassDetector(), [_tall_frame()], TTAConfig(vertical=False))
+    assert sorted(both.classes.tolist()) == ["Pedestrian", "Vehicle"]

@@ -111,3 +111,13 @@ def test_method_tta_vertical_from_yaml():
     cfg = config_from_dict(RunConfig, {"methods": [{"name": "FAST3D"},
                                                    {"name": "FAST3D xy", "tta_vertical": False}]})
     assert cfg.methods[0].tta_vertical is True and cfg.methods[1].tta_vertical is False
+
+
+def test_tta_stage_names():
+    from fast3d.self_training.config import FAST3D
+    from fast3d.self_training.run import _tta_kind
+    assert _tta_kind(FAST3D) == "tta"
+    assert _tta_kind(MethodConfig("a", tta=False)) == "1x"
+    assert _tta_kind(MethodConfig("b", tta_vertical=False)) == "tta_xy"
+    assert _tta_kind(MethodConfig("c", tta_horizontal_classes=("Pedestrian", "Cyclist"))) == \
+        "tta_xy_cyclist_pedestrian"

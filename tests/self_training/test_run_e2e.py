@@ -47,7 +47,7 @@ def patched(monkeypatch):
     monkeypatch.setattr(R.Run, "train_cfg", lambda self, head: TINY)
     orig = R.Run.detect_stage
 
-    def detect_stage(self, name, model, tta, fit_labels=None, vertical=True):
+    def detect_stage(self, name, model, tta, fit_labels=None, **tta_settings):
         return orig(self, name, model, False, fit_labels)  # noisy GT has no scaled versions
     monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _NoisyGT())
     monkeypatch.setattr(R.Run, "detect_stage", detect_stage)
@@ -151,9 +151,9 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
     calls = []
     patched_detect = R.Run.detect_stage
 
-    def recording(self, name, model, tta, fit_labels=None, vertical=True):
+    def recording(self, name, model, tta, fit_labels=None, vertical=True, horizontal_classes=()):
         calls.append((name, tta, vertical))
-        return patched_detect(self, name, model, tta, fit_labels, vertical)
+        return patched_detect(self, name, model, tta, fit_labels)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
     method = replace(FAST3D, flow="zero", tta_cycles=when, tta_vertical=vertical)
     cfg = replace(_cfg(), methods=(method,),

@@ -42,6 +42,12 @@ class TTAConfig:
     Vehicle AP_3D@0.7 71.1 / 68.3 -> 68.0 / 68.5; vehicles scaled in x and y only keep their
     target height, and fewer pass the 0.8 threshold. So the paper's uniform scaling stays the
     default."""
+    horizontal_classes: tuple[str, ...] = ()
+    """classes whose boxes at the scales other than 1 come from the cloud scaled in x and y only,
+    while the other classes' come from the uniformly scaled one (not in the paper; each such
+    scale costs a second forward pass). With :attr:`vertical` off every class is horizontal.
+    For a shift whose classes change differently: the embedded target's pedestrians gain from
+    the horizontal scaling and its vehicles from the uniform one (:attr:`vertical`)."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):
@@ -71,7 +77,16 @@ def merge_detections(per_scale: list[Boxes], cfg: TTAConfig) -> Boxes:
 def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConfig()) -> list[Boxes]:
     """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
     per_scale = []
+    split = cfg.vertical and bool(cfg.horizontal_classes)  # both scalings, each for its classes
+    flat = np.asarray(cfg.horizontal_classes, dtype=object)
     for s in cfg.scales:
-        dets = detector.detect(frames if s == 1.0 else [scale_frame(f, s, cfg.vertical) for f in frames])
-        per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, cfg.vertical)) for d in dets])
+        if s == 1.0:
+            per_scale.append(detector.detect(frames))
+            continue
+        for vertical in ((True, False) if split else (cfg.vertical,)):
+            dets = detector.detect([scale_frame(f, s, vertical) for f in frames])
+            dets = [d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, vertical)) for d in dets]
+            if split:
+                dets = [d.select(np.isin(d.classes.astype(object), flat) != vertical) for d in dets]
+            per_scale.append(dets)
     return [merge_detections([p[i] for p in per_scale], cfg) for i in range(len(frames))]

@@ -142,6 +142,9 @@ class MethodConfig:
     """TTA scales the cloud's height too (the paper's uniform scaling, Sec. 3.1); ``False``: x
     and y only (:attr:`fast3d.detection.TTAConfig.vertical`, not in the paper; measured there:
     pedestrians gain, vehicles lose)"""
+    tta_horizontal_classes: tuple[str, ...] = ()
+    """classes whose TTA boxes come from the cloud scaled in x and y only, the others' from the
+    uniform scaling (:attr:`fast3d.detection.TTAConfig.horizontal_classes`, not in the paper)"""
     tta_cycles: Literal["first", "all"] = "first"
     """where TTA runs: ``first``: on the source model only, as Sec. 3.1 states ("we feed
     Phi_src with three scales") to overcome the source size bias; ``all``: in every cycle. With

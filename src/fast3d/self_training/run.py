@@ -47,7 +47,25 @@ def _same_method(old: dict, new: dict | None) -> bool:
 
 #: MethodConfig settings added after run folders were written -> the value the code before them
 #: behaved as (``tta_cycles`` is absent: before it, TTA ran in every cycle, not the default)
-IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True}
+IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True,
+           "tta_horizontal_classes": []}
+
+
+def _tta_kind(method: MethodConfig) -> str:
+    """Name of a method's source-model detection stage: ``tta``, ``tta_xy`` (every class scaled
+    in x and y only), ``tta_xy_<classes>`` (those classes only) or ``1x`` (no TTA)."""
+    if not method.tta:
+        return "1x"
+    if not method.tta_vertical:
+        return "tta_xy"
+    if method.tta_horizontal_classes:
+        return "tta_xy_" + "_".join(sorted(c.lower() for c in method.tta_horizontal_classes))
+    return "tta"
+
+
+def _tta_args(method: MethodConfig) -> dict:
+    return {"vertical": method.tta_vertical,
+            "horizontal_classes": tuple(method.tta_horizontal_classes)}
 
 
 def _adds_methods(old, new) -> bool:
@@ -219,13 +237,15 @@ class Run:
         return load_detector(model, self.cfg.device, calibrated=calibrated)
 
     def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None,
-                     vertical: bool = True) -> Path:
-        """Detections of the target training split (``vertical``: :attr:`TTAConfig.vertical`);
-        with ``fit_labels`` (the folder of the pseudo-labels ``model`` was re-trained on) the
-        model's calibration is refitted on them first (:func:`.steps.self_calibrate`)."""
+                     vertical: bool = True, horizontal_classes: tuple[str, ...] = ()) -> Path:
+        """Detections of the target training split (``vertical``, ``horizontal_classes``: those
+        of :class:`TTAConfig`); with ``fit_labels`` (the folder of the pseudo-labels ``model``
+        was re-trained on) the model's calibration is refitted on them first
+        (:func:`.steps.self_calibrate`)."""
         from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
-        tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical) if tta
+        tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical,
+                          horizontal_classes=tuple(horizontal_classes)) if tta
                 else TTAConfig(scales=(1.0,), score_threshold=0.0))
         seqs = self.split("target_train")
 
@@ -284,16 +304,15 @@ class Run:
 
         def make_labels(model: Path, cycle: int):
             if cycle == 1:
-                kind = ("tta" if method.tta_vertical else "tta_xy") if method.tta else "1x"
-                det = self.detect_stage(f"{head}/so/detect_{kind}", model, method.tta,
-                                        vertical=method.tta_vertical)
+                det = self.detect_stage(f"{head}/so/detect_{_tta_kind(method)}", model,
+                                        method.tta, **_tta_args(method))
             else:
                 prev = f"{base}/cycle{cycle - 1}/labels"
                 fit = (self.out / prev / self.store.result(prev)["final_stage"]
                        if st.recalibrate else None)
                 det = self.detect_stage(f"{base}/cycle{cycle}/detect", model,
                                         method.tta and method.tta_cycles == "all", fit,
-                                        vertical=method.tta_vertical)
+                                        **_tta_args(method))
             labels, res = self.labels_stage(f"{base}/cycle{cycle}/labels", det, method)
             stages = res.get("stages") or list(res.get("quality", {}))
             quality[f"cycle{cycle}"] = self.quality(f"{base}/cycle{cycle}/labels", stages)
