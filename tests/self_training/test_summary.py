@@ -16,3 +16,9 @@ def test_notes_name_the_cycles_and_per_method_settings():
     assert "x and y only" not in " ".join(run_notes(RunConfig(), 60.0))
     assert "at most 3 cycles;" in " ".join(run_notes(
         RunConfig(self_training=SelfTrainingConfig(max_cycles=3)), 60.0))
+
+
+def test_notes_name_per_class_horizontal_tta():
+    cfg = RunConfig(methods=(FAST3D, MethodConfig("ped xy", tta_horizontal_classes=("Pedestrian",))))
+    assert "for some classes" in " ".join(run_notes(cfg, 1.0))
+    assert "ped xy (Pedestrian)." in " ".join(run_notes(cfg, 1.0))

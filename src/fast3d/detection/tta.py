@@ -47,7 +47,10 @@ class TTAConfig:
     while the other classes' come from the uniformly scaled one (not in the paper; each such
     scale costs a second forward pass). With :attr:`vertical` off every class is horizontal.
     For a shift whose classes change differently: the embedded target's pedestrians gain from
-    the horizontal scaling and its vehicles from the uniform one (:attr:`vertical`)."""
+    the horizontal scaling and its vehicles from the uniform one (:attr:`vertical`). Measured
+    (benchmarks/results/run.md, session 21; ``("Pedestrian",)``, one cycle, held-out 704 / 705):
+    Pedestrian AP_3D@0.5 64.1 / 56.1 -> 67.6 / 59.2, Vehicle AP_3D@0.7 71.1 / 68.3 -> 70.5 /
+    67.7; one seed, chosen on this simulator, so not the default."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):

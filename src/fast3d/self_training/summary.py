@@ -32,6 +32,11 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
     if flat:
         notes.append("TTA scales the points' x and y only, not their height (not in the paper): "
                      + ", ".join(flat) + ".")
+    some = [f"{m.name} ({', '.join(m.tta_horizontal_classes)})" for m in cfg.methods
+            if m.tta and m.tta_vertical and m.tta_horizontal_classes]
+    if some:
+        notes.append("TTA scales the points' x and y only for some classes, the others' "
+                     "uniformly (not in the paper): " + ", ".join(some) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
