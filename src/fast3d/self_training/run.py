@@ -8,7 +8,8 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
     <head>/so/train, so/eval          source-only model, scored on target val (lower bound)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1;
-                                      detect_tta_xy: TTA without vertical scaling)
+                                      detect_tta_xy[_<classes>]: TTA without vertical
+                                      scaling, for every class or those named)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
     <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, AdamW peak 1e-3)
     <head>/<method>/cycle<k>/eval     scored on target val
