@@ -29,9 +29,8 @@ import torch
 
 from fast3d.data import open_dataset
 from fast3d.detection import load_detector
-from fast3d.detection.tta import TTAConfig, merge_detections, scale_frame
+from fast3d.detection.tta import TTAConfig, detect_scaled, merge_detections
 from fast3d.detection.voxelize import in_fov
-from fast3d.geometry import scale_boxes
 from fast3d.records import Boxes
 
 #: BEV centre distance (m) within which a detection is the ground-truth box's
@@ -73,8 +72,7 @@ def main() -> None:
         n_frames += len(frames)
         per_scale = []
         for s in cfg.scales:
-            out = det.detect(frames if s == 1.0 else [scale_frame(f, s, cfg.vertical) for f in frames])
-            per_scale.append([d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, cfg.vertical)) for d in out])
+            per_scale.append(detect_scaled(det, frames, s, cfg.vertical))
         for i, f in enumerate(frames):
             g = f.boxes
             tagged = [p[i].with_(track_ids=np.full(len(p[i]), k))  # the scale index as a tag

@@ -77,6 +77,16 @@ def merge_detections(per_scale: list[Boxes], cfg: TTAConfig) -> Boxes:
     return cat.select(keep)
 
 
+def detect_scaled(detector: Detector, frames: list[Frame], factor: float,
+                  vertical: bool = True) -> list[Boxes]:
+    """Detections of ``frames`` scaled by ``factor`` (:func:`scale_frame`), mapped back by
+    ``1 / factor`` to the original scale."""
+    if factor == 1.0:
+        return detector.detect(frames)
+    dets = detector.detect([scale_frame(f, factor, vertical) for f in frames])
+    return [d.with_(boxes=scale_boxes(d.boxes, 1.0 / factor, vertical)) for d in dets]
+
+
 def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConfig()) -> list[Boxes]:
     """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
     per_scale = []
@@ -87,8 +97,7 @@ def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConf
             per_scale.append(detector.detect(frames))
             continue
         for vertical in ((True, False) if split else (cfg.vertical,)):
-            dets = detector.detect([scale_frame(f, s, vertical) for f in frames])
-            dets = [d.with_(boxes=scale_boxes(d.boxes, 1.0 / s, vertical)) for d in dets]
+            dets = detect_scaled(detector, frames, s, vertical)
             if split:
                 dets = [d.select(np.isin(d.classes.astype(object), flat) != vertical) for d in dets]
             per_scale.append(dets)
