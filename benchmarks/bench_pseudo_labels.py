@@ -77,21 +77,23 @@ def icp_flows(frames, name: str, cache: Path | None):
     return _cached(cache, f"icp_{name}", make)
 
 
-def model_detections(run_dir: str, frames, name: str, cache: Path | None):
+def model_detections(run_dir: str, frames, name: str, cache: Path | None,
+                     horizontal_classes: tuple[str, ...] = ()):
     """Three-scale TTA detections of a trained built-in detector (Sec. 3.1; scores calibrated by
-    the run's ``calibration.json``), all scores kept: ``TTAConfig()`` with ``score_threshold=0``.
+    the run's ``calibration.json``), all scores kept: ``TTAConfig()`` with ``score_threshold=0``
+    (``horizontal_classes``: those classes scaled in x and y only, not in the paper).
     The pipeline thresholds at 0.8 itself, and greedy NMS processes every box >= 0.8 before any
     lower one, so the >= 0.8 set equals that of ``TTAConfig()``'s own 0.8 threshold."""
-    from dataclasses import replace
-
     from fast3d.detection import TTAConfig, detect_tta, load_detector
 
     def make():
         import torch
         torch.set_num_threads(1)
         det = load_detector(run_dir, device="cpu")
-        return detect_tta(det, frames, replace(TTAConfig(), score_threshold=0.0))
-    return _cached(cache, f"dets_{Path(run_dir).name}_{name}", make)
+        return detect_tta(det, frames, TTAConfig(score_threshold=0.0,
+                                                 horizontal_classes=horizontal_classes))
+    xy = "".join(f"_xy{c.lower()}" for c in sorted(horizontal_classes))
+    return _cached(cache, f"dets_{Path(run_dir).name}{xy}_{name}", make)
 
 
 #: the refinement rules before 2026-12-12 (the paper's recovery and backward completion tests,
@@ -254,6 +256,9 @@ def main() -> None:
     ap.add_argument("--kitti", action="store_true", help="also the real KITTI tracking sample")
     ap.add_argument("--model", help="training run folder of a built-in source detector (its "
                     "detections replace the noisy ground truth)")
+    ap.add_argument("--tta-horizontal-classes", nargs="+", default=[], metavar="CLASS",
+                    help="with --model: these classes' TTA boxes from the cloud scaled in x and "
+                         "y only (fast3d.detection.TTAConfig.horizontal_classes)")
     ap.add_argument("--baseline", action="store_true",
                     help="also the AB3DMOT-style Kalman tracker (fast3d.baselines)")
     ap.add_argument("--before", action="store_true",
@@ -264,6 +269,8 @@ def main() -> None:
     ap.add_argument("--tracker", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="TrackerConfig fields to change, e.g. walking_cyclists=False")
     args = ap.parse_args()
+    if args.tta_horizontal_classes and not args.model:
+        ap.error("--tta-horizontal-classes needs --model")
     cfg = refinement_config(args.refine, args.tracker)
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -276,12 +283,16 @@ def main() -> None:
             use = [(fr, icp_flows(fr, f"{args.preset}_{args.frames}_{args.seed}_{i}", args.cache))
                    for i, (fr, _) in enumerate(use)]
         for ns in range(1 if args.model else args.noise_seeds):
-            dets = ([model_detections(args.model, fr, f"{args.preset}_{args.frames}_{args.seed}_{i}",
-                                      args.cache) for i, (fr, _) in enumerate(use)] if args.model
+            key = f"{args.preset}_{args.frames}_{args.seed}"
+            dets = ([model_detections(args.model, fr, f"{key}_{i}", args.cache,
+                                      tuple(args.tta_horizontal_classes))
+                     for i, (fr, _) in enumerate(use)] if args.model
                     else [noisy_detections([f.boxes for f in fr], NOISE, seed=100 * ns + i)
                           for i, (fr, _) in enumerate(use)])
             q, secs, nfr = evaluate(use, dets, cfg, baseline=args.baseline, before=args.before)
             src = f"detector {args.model}" if args.model else f"noise seed {ns}"
+            if args.model and args.tta_horizontal_classes:
+                src += f" (x-y TTA for {', '.join(args.tta_horizontal_classes)})"
             title = (f"{args.preset}: {len(use)} sequences x {args.frames} frames, {flow} flow, "
                      f"{src} (P / R / AP %, 3-D IoU 0.7 / 0.5 / 0.5, 0-75 m, +-60 deg)")
             loose = {**q["loose"], "thresholded": q["loose"]["thresholded"]}

@@ -61,6 +61,21 @@ def atomic_write_json(path: str | Path, obj, indent: int = 1, **kwargs) -> Path:
     return atomic_write(path, write, mode="w")
 
 
+def settings_changes(path: str | Path, record: dict) -> list[str] | None:
+    """Top-level keys in which the JSON object in ``path`` differs from ``record`` (compared as
+    JSON reads ``record`` back, so tuples equal lists); ``None`` if ``path`` is missing, unreadable
+    or not an object. For folders that resume: results written with other settings must not be
+    mixed with new ones."""
+    try:
+        old = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(old, dict):
+        return None
+    new = json.loads(json.dumps(record))
+    return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+
+
 def atomic_write_npz(path: str | Path, **arrays) -> Path:
     """Write ``arrays`` to ``path`` (compressed ``.npz``) atomically."""
     return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))

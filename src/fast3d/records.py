@@ -27,6 +27,14 @@ CLASS_NAMES: tuple[str, ...] = ("Vehicle", "Pedestrian", "Cyclist")
 #: Name -> integer id (the order of :data:`CLASS_NAMES`), for places that need integer labels.
 CLASS_TO_ID: dict[str, int] = {name: i for i, name in enumerate(CLASS_NAMES)}
 
+
+def check_class_names(names, what: str) -> None:
+    """Refuse, with one line naming ``what``, class names not in :data:`CLASS_NAMES`."""
+    unknown = sorted(set(names) - set(CLASS_NAMES))
+    if unknown:
+        from .errors import ConfigError
+        raise ConfigError(f"{what}: unknown classes {unknown} (known: {', '.join(CLASS_NAMES)})")
+
 CoordinateFrame = Literal["sensor", "ego", "world"]
 _FRAMES = ("sensor", "ego", "world")
 

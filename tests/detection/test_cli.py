@@ -1,5 +1,6 @@
 """``fast3d train`` / ``fast3d calibrate`` / ``fast3d detect`` on a tiny simulated dataset, and their bad input."""
 
+import json
 from dataclasses import replace
 
 import pytest
@@ -49,6 +50,22 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert len(files) == 1
     sid, per_frame = read_sequence_boxes(files[0])
     assert len(per_frame) == 3 and all(b.frame == "sensor" for b in per_frame)
+    # the folder records its settings: a resume with the same ones skips, other ones are
+    # refused (one line, nothing lost) unless --overwrite
+    rec = json.loads((dets / "detect.json").read_text())
+    assert rec["model"] == str(run.resolve()) and rec["tta"]["horizontal_classes"] == []
+    same = ["detect", "--model", str(run), "--data", str(dataset), "--out", str(dets),
+            "--tta", "--tta-threshold", "0.0", "--threads", "1"]
+    stamp = files[0].stat().st_mtime_ns
+    assert main(same) == 0 and files[0].stat().st_mtime_ns == stamp
+    capsys.readouterr()
+    assert main(same + ["--tta-horizontal-classes", "Pedestrian"]) == 2
+    err = capsys.readouterr().err
+    assert "detected with other settings (tta differ)" in err and "--overwrite" in err
+    assert files[0].stat().st_mtime_ns == stamp
+    assert main(same + ["--tta-horizontal-classes", "Pedestrian", "--overwrite"]) == 0
+    assert json.loads((dets / "detect.json").read_text())["tta"]["horizontal_classes"] == ["Pedestrian"]
+    assert main(same[:-4] + ["--threads", "1"]) == 2  # no TTA now: refused as well
     # fine-tuning: the model's (tiny) detector replaces the preset's (but for the second stage
     # the preset enables, added), the training settings are the preset's, and the weights start
     # from the model's
@@ -112,5 +129,10 @@ def test_detect_tta_settings_reach_the_detector(tmp_path, monkeypatch, capsys):
     assert seen[0].vertical and seen[0].score_threshold == 0.8
     assert not seen[1].vertical and seen[1].score_threshold == 0.5
     assert seen[2] is None
+    assert main(base + ["--tta", "--tta-horizontal-classes", "Pedestrian"]) == 0
+    assert seen[3].vertical and seen[3].horizontal_classes == ("Pedestrian",)
     assert main(base + ["--tta-horizontal"]) == 2  # meaningless without --tta: refused
     assert "--tta-horizontal needs --tta" in capsys.readouterr().err
+    assert main(base + ["--tta", "--tta-horizontal-classes", "Truck"]) == 2
+    assert "unknown classes ['Truck']" in capsys.readouterr().err
+    assert main(base + ["--tta", "--tta-horizontal", "--tta-horizontal-classes", "Cyclist"]) == 2

@@ -61,3 +61,22 @@ def test_cli_config_file(tmp_path, capsys, monkeypatch):
     cfg_file.write_text("refinement: {size_top_kk: 6}\n")
     assert main(args) == 2
     assert "size_top_kk" in capsys.readouterr().err
+
+
+def test_cli_model_tta_settings(tmp_path, capsys, monkeypatch):
+    """``--tta-horizontal(-classes)`` reach a ``--model`` source, and only such a source."""
+    import fast3d.pseudo_labeling.runner as runner
+    seen = []
+    monkeypatch.setattr(runner, "pseudo_label_dataset",
+                        lambda dataset, dets, *a, **k: seen.append(dets) or [])
+    base = ["pseudo-label", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--no-report",
+            "--workers", "1"]
+    assert main(base + ["--model", str(tmp_path)]) == 0
+    assert main(base + ["--model", str(tmp_path), "--tta-horizontal"]) == 0
+    assert main(base + ["--model", str(tmp_path), "--tta-horizontal-classes", "Pedestrian"]) == 0
+    assert [(d.format, d.tta_vertical, d.tta_horizontal_classes) for d in seen] == [
+        ("model", True, ()), ("model", False, ()), ("model", True, ("Pedestrian",))]
+    assert main(base + ["--detections", str(tmp_path), "--tta-horizontal"]) == 2
+    assert "needs --model" in capsys.readouterr().err
+    assert main(base + ["--model", str(tmp_path), "--tta-horizontal-classes", "Bus"]) == 2
+    assert "unknown classes ['Bus']" in capsys.readouterr().err

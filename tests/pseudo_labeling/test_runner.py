@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from fast3d.data.boxes_io import read_sequence_boxes, write_sequence_boxes
-from fast3d.errors import DataError
-from fast3d.pseudo_labeling import ALL_STAGES, pseudo_label_dataset, read_stage_labels
+from fast3d.errors import ConfigError, DataError
+from fast3d.pseudo_labeling import (ALL_STAGES, PseudoLabelConfig, pseudo_label_dataset,
+                                    read_stage_labels)
 from fast3d.pseudo_labeling.report import write_quality_report
 from fast3d.pseudo_labeling.synthetic import ToyDataset, noisy_detections
 
@@ -42,6 +43,12 @@ def test_files_resume_and_report(toy, tmp_path):
     again = pseudo_label_dataset(ds, det_dir, "gt", out)
     assert sorted(s["sequence_id"] for s in again) == ["toy1", "toy2"]
     assert pseudo_label_dataset(ds, det_dir, "gt", out) == []
+    # resuming with other settings would mix two runs' labels: refused, nothing removed
+    with pytest.raises(ConfigError, match=r"3 sequences were pseudo-labelled with other settings "
+                                          r"\(config, flow_source differ\)"):
+        pseudo_label_dataset(ds, det_dir, "zero", out, PseudoLabelConfig(score_threshold=0.5))
+    assert len(list((out / "final").glob("*.npz"))) == 3
+    assert json.loads((out / "config.json").read_text())["flow_source"] == "gt"
     labels, gt, ids = read_stage_labels(out)
     assert ids == ["toy0", "toy1", "toy2"] and len(gt) == 45 and len(labels["raw"]) == 45
     rep = write_quality_report(out)
@@ -69,6 +76,5 @@ def test_missing_detections_and_bad_flow_source(toy, tmp_path):
         pseudo_label_dataset(ds, tmp_path, "gt", tmp_path / "o")
     with pytest.raises(DataError, match="does not exist"):
         pseudo_label_dataset(ds, tmp_path / "nope", "gt", tmp_path / "o")
-    from fast3d.errors import ConfigError
     with pytest.raises(ConfigError, match="flow source"):
         pseudo_label_dataset(ds, det_dir, "pointpwc", tmp_path / "o2")

@@ -121,3 +121,5 @@ def test_tta_stage_names():
     assert _tta_kind(MethodConfig("b", tta_vertical=False)) == "tta_xy"
     assert _tta_kind(MethodConfig("c", tta_horizontal_classes=("Pedestrian", "Cyclist"))) == \
         "tta_xy_cyclist_pedestrian"
+    with pytest.raises(ConfigError, match=r"methods\['d'\].tta_horizontal_classes: unknown classes \['Car'\]"):
+        MethodConfig("d", tta_horizontal_classes=("Car",))

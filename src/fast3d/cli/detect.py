@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tta-horizontal", action="store_true",
                         help="with --tta: scale x and y only, keeping z and the boxes' heights "
                              "(not in the paper)")
+    parser.add_argument("--tta-horizontal-classes", nargs="+", metavar="CLASS",
+                        help="with --tta: scale x and y only for these classes' boxes, uniformly "
+                             "for the others (two more forward passes; not in the paper)")
     parser.add_argument("--sequences", nargs="+", help="only these sequence ids")
     parser.add_argument("--batch-size", type=int, default=4, help="frames per forward pass")
     add_torch_arguments(parser)
@@ -35,9 +38,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
+    from pathlib import Path
 
-    if args.tta_horizontal and not args.tta:
-        raise ConfigError("fast3d detect: --tta-horizontal needs --tta")
+    for flag, value in (("--tta-horizontal", args.tta_horizontal),
+                        ("--tta-horizontal-classes", args.tta_horizontal_classes)):
+        if value and not args.tta:
+            raise ConfigError(f"fast3d detect: {flag} needs --tta")
+    if args.tta_horizontal and args.tta_horizontal_classes:
+        raise ConfigError("fast3d detect: --tta-horizontal scales every class in x and y; "
+                          "give it or --tta-horizontal-classes, not both")
     apply_threads(args)
 
     from tqdm import tqdm
@@ -48,14 +57,16 @@ def run(args: argparse.Namespace) -> int:
     det = load_detector(args.model, device=args.device, batch_size=args.batch_size)
     tta = None
     if args.tta:
-        tta = TTAConfig(vertical=not args.tta_horizontal)
+        tta = TTAConfig(vertical=not args.tta_horizontal,
+                        horizontal_classes=tuple(args.tta_horizontal_classes or ()))
         if args.tta_threshold is not None:
             tta = replace(tta, score_threshold=args.tta_threshold)
     bar = tqdm(desc="detect", unit="frame")
     t0 = time.perf_counter()
     paths = detect_dataset(det, args.data, args.out, tta=tta, sequences=args.sequences,
                            batch_size=args.batch_size, overwrite=args.overwrite,
-                           progress=lambda sid, n: bar.update(n))
+                           progress=lambda sid, n: bar.update(n),
+                           settings={"model": str(Path(args.model).resolve())})
     bar.close()
     if args.pcdet_pkl:
         _write_pcdet(args.data, paths, args.pcdet_pkl)

@@ -19,6 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--detections", help="folder of detection files of the sequences")
     src.add_argument("--model", help="training run folder of a built-in detector (three-scale TTA)")
+    parser.add_argument("--tta-horizontal", action="store_true",
+                        help="with --model: TTA scales x and y only, keeping z and the boxes' "
+                             "heights (not in the paper)")
+    parser.add_argument("--tta-horizontal-classes", nargs="+", metavar="CLASS",
+                        help="with --model: x-y TTA for these classes, uniform for the others "
+                             "(not in the paper)")
     parser.add_argument("--detections-format", default="fast3d", choices=("fast3d", "ab3dmot"),
                         help="format of --detections: project .npz files, or AB3DMOT's KITTI "
                              "tracking files (default fast3d)")
@@ -44,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..errors import ConfigError
     from ..pseudo_labeling import PseudoLabelConfig
     from ..pseudo_labeling.quality import quality_markdown
     from ..pseudo_labeling.report import write_quality_report
@@ -51,10 +58,15 @@ def run(args: argparse.Namespace) -> int:
     from ..pseudo_labeling.sources import DetectionSource
 
     if args.workers < 1:
-        from ..errors import ConfigError
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    dets = (DetectionSource(args.model, "model", args.device) if args.model
-            else DetectionSource(args.detections, args.detections_format))
+    if (args.tta_horizontal or args.tta_horizontal_classes) and not args.model:
+        raise ConfigError("fast3d pseudo-label: --tta-horizontal(-classes) needs --model")
+    if args.tta_horizontal and args.tta_horizontal_classes:
+        raise ConfigError("fast3d pseudo-label: give --tta-horizontal or "
+                          "--tta-horizontal-classes, not both")
+    dets = (DetectionSource(args.model, "model", args.device, tta_vertical=not args.tta_horizontal,
+                            tta_horizontal_classes=tuple(args.tta_horizontal_classes or ()))
+            if args.model else DetectionSource(args.detections, args.detections_format))
     cfg = PseudoLabelConfig()
     if args.config:
         from ..config_io import load_preset_file

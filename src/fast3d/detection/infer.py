@@ -120,21 +120,52 @@ def detect_sequence(detector, frames_iter, tta=None, batch_size: int = 4) -> lis
     return out
 
 
+SETTINGS_FILE = "detect.json"
+"""the settings a detection folder was written with (:func:`detect_dataset`)"""
+
+
 def detect_dataset(detector, data: str | Path, out_dir: str | Path, tta=None,
                    sequences: list[str] | None = None, batch_size: int = 4, overwrite: bool = False,
-                   progress=None) -> list[Path]:
+                   progress=None, settings: dict | None = None) -> list[Path]:
     """Detect every sequence of a dataset folder into ``out_dir/<sequence_id>.npz``
     (:mod:`fast3d.data.boxes_io`, sensor frame). Sequences already written are skipped unless
     ``overwrite`` (files are atomic, so a killed run resumes). ``progress(sid, frames)`` is called
-    after each sequence. Returns the files of all requested sequences."""
+    after each sequence. Returns the files of all requested sequences.
+
+    ``out_dir/detect.json`` records what the files were detected with: ``settings`` (e.g. the
+    model's folder) and the TTA settings. Resuming into a folder written with other settings, or
+    by a version that wrote no record, is refused unless ``overwrite`` (which redoes every
+    requested sequence), so one folder never mixes two detectors' output."""
+    from dataclasses import asdict
+
+    from ..artifacts import atomic_write_json, settings_changes
     from ..data import open_dataset
     from ..data.boxes_io import write_sequence_boxes
+    from ..errors import ConfigError
 
+    out_dir = Path(out_dir)
     ds = open_dataset(data)
     ids = ds.sequence_ids() if sequences is None else list(sequences)
+    record = {**(settings or {}), "tta": None if tta is None else asdict(tta)}
+    rec_path = out_dir / SETTINGS_FILE
+    written = sorted(out_dir.glob("*.npz")) if out_dir.is_dir() else []
+    changed = settings_changes(rec_path, record)
+    if written and changed != []:
+        why = (f"the folder was detected with other settings ({', '.join(changed)} differ)"
+               if changed else f"its {SETTINGS_FILE} is missing or unreadable (an older fast3d?)")
+        if not overwrite:
+            raise ConfigError(f"{out_dir}: {len(written)} detection files, but {why}; pass "
+                              "--overwrite or another --out")
+        stale = sorted({p.stem for p in written} - set(ids))
+        if stale:
+            raise ConfigError(f"{out_dir}: --overwrite would leave {len(stale)} sequences "
+                              f"({', '.join(stale[:3])}{', ...' if len(stale) > 3 else ''}) "
+                              f"detected with the old settings ({why}); detect every sequence or "
+                              "use another --out")
+    atomic_write_json(rec_path, record)
     paths = []
     for sid in ids:
-        path = Path(out_dir) / f"{sid}.npz"
+        path = out_dir / f"{sid}.npz"
         if path.is_file() and not overwrite:
             paths.append(path)
             continue

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import nms_bev, scale_boxes
-from ..records import Boxes, Frame
+from ..records import Boxes, Frame, check_class_names
 from .interface import Detector
 
 
@@ -57,6 +57,7 @@ class TTAConfig:
             raise ConfigError(f"TTA scales must be positive, got {self.scales}")
         if not 0.0 <= self.nms_iou <= 1.0 or not 0.0 <= self.score_threshold <= 1.0:
             raise ConfigError("TTA nms_iou and score_threshold must lie in [0, 1]")
+        check_class_names(self.horizontal_classes, "TTA horizontal_classes")
 
 
 def scale_frame(frame: Frame, factor: float, vertical: bool = True) -> Frame:

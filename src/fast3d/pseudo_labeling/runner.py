@@ -22,16 +22,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from ..artifacts import atomic_write_json, settings_changes
 from ..data.api import Dataset, open_dataset
 from ..data.boxes_io import read_sequence_boxes, write_sequence_boxes
 from ..errors import ConfigError, DataError
 from ..records import Boxes
 from .pipeline import ALL_STAGES, FINAL_STAGE, PseudoLabelConfig, generate_tracks, stages_to_sensor
 from .sources import DetectionSource, load_flows
-from ..artifacts import atomic_write_json
 
 RUN_SCHEMA = "fast3d.pseudo_label_run"
 RUN_SCHEMA_VERSION = 1
@@ -176,10 +176,19 @@ def pseudo_label_dataset(dataset_path: str | Path | Dataset, detections: Detecti
     if not isinstance(detections, DetectionSource):
         detections = DetectionSource(str(detections))
     out = Path(out_dir)
+    record = {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
+              "dataset": str(Path(spec.path).resolve()),
+              "detections": asdict(replace(detections, path=str(Path(detections.path).resolve()))),
+              "flow_source": flow_source, "config": asdict(cfg)}
+    finished = sorted((out / "final").glob("*.npz"))
+    changed = settings_changes(out / "config.json", record) if finished else []
+    if changed != []:  # resuming with other settings would mix two runs' pseudo-labels
+        why = (f"other settings ({', '.join(changed)} differ)" if changed
+               else "a missing or unreadable config.json")
+        raise ConfigError(f"{out}: {len(finished)} sequences were pseudo-labelled with {why}; "
+                          "use another output folder or remove this one")
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-                                       "dataset": str(spec.path), "detections": asdict(detections),
-                                       "flow_source": flow_source, "config": asdict(cfg)})
+    atomic_write_json(out / "config.json", record)
     ids = list(sequences) if sequences is not None else ds.sequence_ids()
     todo = [s for s in ids if not (out / "final" / f"{s}.npz").exists()]
     plot_id = (todo[0] if todo else None) if plot_sequence == "first" else plot_sequence

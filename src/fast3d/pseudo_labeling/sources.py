@@ -8,7 +8,8 @@ Detections (``DetectionSource``, sensor frame, one ``list[Boxes]`` per sequence)
   per-class sub-folders), converted with the KITTI tracking dataset's calibration;
 - ``model``: the built-in detector of a training run (:func:`fast3d.detection.load_detector`)
   with three-scale test-time augmentation (Sec. 3.1), all scores kept (thresholding is the
-  pipeline's next stage).
+  pipeline's next stage); ``tta_vertical`` / ``tta_horizontal_classes`` choose the scaling as
+  :class:`fast3d.detection.TTAConfig`'s fields of those names (not in the paper).
 
 Flow (``flow_source``): ``"gt"`` (the dataset's ground-truth flow, e.g. the simulator's), an
 estimator name of :data:`fast3d.flow.interface.ESTIMATORS` (``"icp"``, ``"nn"``, ``"zero"``), or a
@@ -23,7 +24,7 @@ from pathlib import Path
 from ..data.api import Sequence
 from ..data.boxes_io import read_sequence_boxes
 from ..errors import ConfigError, DataError
-from ..records import Boxes, Flow, Frame
+from ..records import Boxes, Flow, Frame, check_class_names
 
 DETECTION_FORMATS = ("fast3d", "ab3dmot", "model")
 
@@ -35,10 +36,17 @@ class DetectionSource:
     path: str
     format: str = "fast3d"
     device: str = "cpu"
+    tta_vertical: bool = True
+    """``model``: TTA scales the points' height too (the paper's uniform scaling)"""
+    tta_horizontal_classes: tuple[str, ...] = ()
+    """``model``: classes whose TTA boxes come from the cloud scaled in x and y only"""
 
     def __post_init__(self) -> None:
         if self.format not in DETECTION_FORMATS:
             raise ConfigError(f"detection format must be one of {DETECTION_FORMATS}, got {self.format!r}")
+        if self.format != "model" and (not self.tta_vertical or self.tta_horizontal_classes):
+            raise ConfigError("TTA settings apply to detections of a model only")
+        check_class_names(self.tta_horizontal_classes, "TTA horizontal classes")
         if not Path(self.path).exists():
             raise DataError(self.path, "detections folder / model run does not exist")
 
@@ -75,8 +83,6 @@ class DetectionSource:
         return read_ab3dmot_detections(files, calib, num_frames=n)
 
     def _model(self, frames: list[Frame]) -> list[Boxes]:
-        from dataclasses import replace
-
         from ..detection import TTAConfig, detect_tta, load_detector
         det = _DETECTORS.get(self.path)
         if det is None:
@@ -85,7 +91,8 @@ class DetectionSource:
             if multiprocessing.parent_process() is not None:  # a pool worker: one core each
                 torch.set_num_threads(1)
             det = _DETECTORS[self.path] = load_detector(self.path, device=self.device)
-        return detect_tta(det, frames, replace(TTAConfig(), score_threshold=0.0))
+        return detect_tta(det, frames, TTAConfig(score_threshold=0.0, vertical=self.tta_vertical,
+                                                 horizontal_classes=tuple(self.tta_horizontal_classes)))
 
 
 _DETECTORS: dict = {}  # one loaded detector per worker process

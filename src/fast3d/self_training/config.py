@@ -21,6 +21,7 @@ from typing import Literal
 from ..config_io import config_from_dict, config_to_dict  # noqa: F401  (re-exported)
 from ..errors import ConfigError
 from ..pseudo_labeling.pipeline import PseudoLabelConfig
+from ..records import check_class_names
 
 LabelSource = Literal["fast3d", "naive", "kalman"]
 FlowName = Literal["icp", "nn", "zero"]
@@ -173,6 +174,7 @@ class MethodConfig:
             v = getattr(self, key)
             if v is not None and v < 1:
                 raise ConfigError(f"methods[{self.name!r}].{key} must be >= 1 or null, got {v}")
+        check_class_names(self.tta_horizontal_classes, f"methods[{self.name!r}].tta_horizontal_classes")
 
     def loop_config(self, st: SelfTrainingConfig) -> SelfTrainingConfig:
         """The run's self-training settings with this method's own epochs per cycle and cycle
