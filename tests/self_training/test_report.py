@@ -55,6 +55,17 @@ def test_goal_checks_report_misses_honestly():
     assert "missed by 2.0 points" in cyc_loose
     naive = [l for l in lines if "Naive ST" in l][0]
     assert "**missed**" in naive  # FAST3D 55 < naive 60
+    assert not any("horizontal" in l for l in lines)  # no variant row in this run
+
+
+def test_goal_checks_cover_the_pedestrian_tta_row():
+    from fast3d.self_training.config import FAST3D_XY_PEDESTRIANS
+    res = _results()
+    res["detectors"]["center"]["methods"][FAST3D_XY_PEDESTRIANS.name] = {"metrics": _m(61.0)}
+    lines = [l for l in goal_checks(res) if FAST3D_XY_PEDESTRIANS.name in l]
+    assert len(lines) == 6 + 1  # every closed-gap cell and the naive comparison
+    assert "Vehicle AP_3D@0.7: closed gap 102.0 %" in lines[0] and "met" in lines[0]
+    assert lines[-1].endswith("beats Naive ST in every class at both IoU sets: **met**")
 
 
 def test_write_report_files(tmp_path):

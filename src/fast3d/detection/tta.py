@@ -48,9 +48,11 @@ class TTAConfig:
     scale costs a second forward pass). With :attr:`vertical` off every class is horizontal.
     For a shift whose classes change differently: the embedded target's pedestrians gain from
     the horizontal scaling and its vehicles from the uniform one (:attr:`vertical`). Measured
-    (benchmarks/results/run.md, session 21; ``("Pedestrian",)``, one cycle, held-out 704 / 705):
-    Pedestrian AP_3D@0.5 64.1 / 56.1 -> 67.6 / 59.2, Vehicle AP_3D@0.7 71.1 / 68.3 -> 70.5 /
-    67.7; one seed, chosen on this simulator, so not the default."""
+    (benchmarks/results/run.md, sessions 21-22; ``("Pedestrian",)``, one cycle, held-out 704 /
+    705, training seeds 0 and 1): Pedestrian AP_3D@0.5 +3.5 / +3.1 and +4.8 / +6.4, Vehicle
+    AP_3D@0.7 -0.6 / -0.6 and +0.1 / -1.0. Chosen on this simulator and not in the paper, so not
+    the default here; the `full` run preset has it as a row of its own
+    (:data:`fast3d.self_training.config.FAST3D_XY_PEDESTRIANS`)."""
 
     def __post_init__(self) -> None:
         if not self.scales or any(s <= 0 for s in self.scales):

@@ -188,6 +188,16 @@ class MethodConfig:
 
 
 FAST3D = MethodConfig("FAST3D")
+#: FAST3D with pedestrians' TTA boxes from the cloud scaled in x and y only (not in the paper;
+#: :attr:`fast3d.detection.TTAConfig.horizontal_classes`): the embedded target's pedestrians are
+#: wider than the source's but as tall, its vehicles larger in every dimension. A row of the
+#: `full` preset beside the paper's FAST3D. Measured (benchmarks/results/run.md, sessions 21-22;
+#: `full` source model, one cycle, held-out sets 704 / 705, AP_3D, paper's FAST3D -> this row),
+#: training seed 0: Pedestrian @0.5 64.1 / 56.1 -> 67.6 / 59.2, Vehicle @0.7 71.1 / 68.3 ->
+#: 70.5 / 67.7; seed 1: Pedestrian @0.5 64.5 / 55.0 -> 69.3 / 61.4, Vehicle @0.7 71.2 / 69.8 ->
+#: 71.3 / 68.8
+FAST3D_XY_PEDESTRIANS = MethodConfig("FAST3D horizontal TTA for pedestrians",
+                                     tta_horizontal_classes=("Pedestrian",))
 BASELINES = (MethodConfig("Naive ST", labels="naive"),
              MethodConfig("Kalman tracker", labels="kalman"))
 #: each ablation trains one cycle and is compared with FAST3D's first cycle: at the embedded
@@ -314,7 +324,8 @@ def _full() -> RunConfig:
     return RunConfig(preset="full", simulation=sim, detector_preset="full", source_epochs=8,
                      fully_supervised_epochs=16,
                      detector_heads=("center", "anchor"), self_training=SelfTrainingConfig(),
-                     methods=(FAST3D,) + BASELINES + ABLATIONS, statistical_normalization=True)
+                     methods=(FAST3D, FAST3D_XY_PEDESTRIANS) + BASELINES + ABLATIONS,
+                     statistical_normalization=True)
 
 
 #: preset name -> run config

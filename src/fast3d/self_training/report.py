@@ -28,6 +28,7 @@ from pathlib import Path
 
 from ..evaluation.waymo import LOOSE_IOU, STRICT_IOU
 from ..records import CLASS_NAMES
+from .config import FAST3D_XY_PEDESTRIANS
 from .stages import atomic_write_json, atomic_write_text
 
 SCHEMA = "fast3d.run_results"
@@ -169,42 +170,55 @@ def table_pseudo_labels(res: dict, head: str, method: str = "FAST3D") -> str:
     return "\n".join(lines)
 
 
+#: rows the goals are checked for: the paper's FAST3D and, where a run has it, the `full`
+#: preset's variant with x-y TTA for pedestrians (not in the paper)
+GOAL_ROWS = ("FAST3D", FAST3D_XY_PEDESTRIANS.name)
+
+
 def goal_checks(res: dict) -> list[str]:
-    """One line per goal of issue 9: met or missed, and by how much."""
+    """One line per goal of issue 9 and row of :data:`GOAL_ROWS`: met or missed, and by how much."""
     out = []
     for h in res["detectors"]:
         m = _methods(res, h)
-        for iou in ("strict", "loose"):
-            for cls in CLASS_NAMES:
-                so, fa, fs = (ap(m.get(k, {}).get("metrics"), "AP_3D", iou, cls) for k in ("SO", "FAST3D", "FS"))
-                gap, goal = closed_gap(so, fa, fs), GAP_GOALS[iou][cls]
-                if "FS" not in m:
-                    out.append(f"- {h}, {cls} AP_3D@{IOU_SETS[iou][cls]}: no FS model in this run: "
-                               f"closed gap not measurable, goal >= {goal:.0f} % **not shown**")
-                elif so is None or fs is None:
-                    out.append(f"- {h}, {cls} AP_3D@{IOU_SETS[iou][cls]}: no ground truth of this "
-                               f"class in the validation sequences: goal >= {goal:.0f} % **not shown**")
-                elif gap is None:
-                    out.append(f"- {h}, {cls} AP_3D@{IOU_SETS[iou][cls]}: closed gap not measurable "
-                               f"(SO {_f(so)}, FS {_f(fs)}: FS is not {MIN_GAP:.0f} AP points above SO): "
-                               f"goal >= {goal:.0f} % **not shown**")
-                else:
-                    ok = "met" if gap >= goal else f"missed by {goal - gap:.1f} points"
-                    out.append(f"- {h}, {cls} AP_3D@{IOU_SETS[iou][cls]}: closed gap {gap:.1f} % "
-                               f"(goal >= {goal:.0f} %): **{ok}**")
-        fa = m.get("FAST3D", {}).get("metrics")
-        for base in ("Naive ST", "Kalman tracker", "SN"):
-            if base not in m:
-                continue
-            sets = ("strict",) if base == "SN" else ("strict", "loose")
-            lost = [f"{c}@{IOU_SETS[i][c]} ({_f(ap(fa, 'AP_3D', i, c))} vs "
-                    f"{_f(ap(m[base]['metrics'], 'AP_3D', i, c))})"
-                    for i in sets for c in CLASS_NAMES
-                    if (ap(fa, "AP_3D", i, c) or 0.0) <= (ap(m[base]["metrics"], "AP_3D", i, c) or 0.0)
-                    and ap(m[base]["metrics"], "AP_3D", i, c) is not None]
-            out.append(f"- {h}, FAST3D beats {base} in every class" +
-                       (" at IoU 0.7/0.5" if base == "SN" else " at both IoU sets") + ": " +
-                       ("**met**" if not lost else "**missed** in " + ", ".join(lost)))
+        for row in (r for r in GOAL_ROWS if r == "FAST3D" or r in m):
+            who = f"{h}, " + ("" if row == "FAST3D" else f"{row}, ")
+            out += _gap_goals(m, row, who)
+            fa = m.get(row, {}).get("metrics")
+            for base in ("Naive ST", "Kalman tracker", "SN"):
+                if base not in m:
+                    continue
+                sets = ("strict",) if base == "SN" else ("strict", "loose")
+                lost = [f"{c}@{IOU_SETS[i][c]} ({_f(ap(fa, 'AP_3D', i, c))} vs "
+                        f"{_f(ap(m[base]['metrics'], 'AP_3D', i, c))})"
+                        for i in sets for c in CLASS_NAMES
+                        if (ap(fa, "AP_3D", i, c) or 0.0) <= (ap(m[base]["metrics"], "AP_3D", i, c) or 0.0)
+                        and ap(m[base]["metrics"], "AP_3D", i, c) is not None]
+                out.append(f"- {h}, {row} beats {base} in every class" +
+                           (" at IoU 0.7/0.5" if base == "SN" else " at both IoU sets") + ": " +
+                           ("**met**" if not lost else "**missed** in " + ", ".join(lost)))
+    return out
+
+
+def _gap_goals(m: dict, row: str, who: str) -> list[str]:
+    out = []
+    for iou in ("strict", "loose"):
+        for cls in CLASS_NAMES:
+            so, fa, fs = (ap(m.get(k, {}).get("metrics"), "AP_3D", iou, cls) for k in ("SO", row, "FS"))
+            gap, goal = closed_gap(so, fa, fs), GAP_GOALS[iou][cls]
+            what = f"- {who}{cls} AP_3D@{IOU_SETS[iou][cls]}"
+            if "FS" not in m:
+                out.append(f"{what}: no FS model in this run: "
+                           f"closed gap not measurable, goal >= {goal:.0f} % **not shown**")
+            elif so is None or fs is None:
+                out.append(f"{what}: no ground truth of this "
+                           f"class in the validation sequences: goal >= {goal:.0f} % **not shown**")
+            elif gap is None:
+                out.append(f"{what}: closed gap not measurable "
+                           f"(SO {_f(so)}, FS {_f(fs)}: FS is not {MIN_GAP:.0f} AP points above SO): "
+                           f"goal >= {goal:.0f} % **not shown**")
+            else:
+                ok = "met" if gap >= goal else f"missed by {goal - gap:.1f} points"
+                out.append(f"{what}: closed gap {gap:.1f} % (goal >= {goal:.0f} %): **{ok}**")
     return out
 
 
