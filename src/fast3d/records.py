@@ -35,6 +35,7 @@ def check_class_names(names, what: str) -> None:
         from .errors import ConfigError
         raise ConfigError(f"{what}: unknown classes {unknown} (known: {', '.join(CLASS_NAMES)})")
 
+
 CoordinateFrame = Literal["sensor", "ego", "world"]
 _FRAMES = ("sensor", "ego", "world")
 

@@ -13,6 +13,10 @@ sensor frame, written atomically)::
     <out>/bev_<sequence_id>.png           tracks over time coloured by stage (one sequence)
     <out>/kitti_tracking/<sid>.txt, <out>/pseudo_labels.pkl   exports, on request
 
+A re-run resumes: finished sequences are skipped. Because a folder must not mix two runs'
+pseudo-labels, a re-run whose dataset, detection source, flow source or configuration differs
+from ``config.json`` is refused while the folder holds finished sequences.
+
 Sequences are independent: a :class:`concurrent.futures.ProcessPoolExecutor` processes them on the
 local cores, each worker holding one sequence in memory.
 """
@@ -176,9 +180,10 @@ def pseudo_label_dataset(dataset_path: str | Path | Dataset, detections: Detecti
     if not isinstance(detections, DetectionSource):
         detections = DetectionSource(str(detections))
     out = Path(out_dir)
+    source = asdict(replace(detections, path=str(Path(detections.path).resolve())))
+    source.pop("device")  # where a model ran does not change what a resume may add to
     record = {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-              "dataset": str(Path(spec.path).resolve()),
-              "detections": asdict(replace(detections, path=str(Path(detections.path).resolve()))),
+              "dataset": str(Path(spec.path).resolve()), "detections": source,
               "flow_source": flow_source, "config": asdict(cfg)}
     finished = sorted((out / "final").glob("*.npz"))
     changed = settings_changes(out / "config.json", record) if finished else []
