@@ -55,3 +55,13 @@ def test_flow_validation():
         Flow(np.zeros((4, 3)), instance_ids=[1, 2])
     with pytest.raises(RecordError, match="dt"):
         Flow(np.zeros((1, 3)), dt=0)
+
+
+def test_check_class_names():
+    from fast3d.errors import ConfigError
+    from fast3d.records import check_class_names
+    check_class_names(("Vehicle", "Cyclist"), "x")
+    with pytest.raises(ConfigError, match=r"^x: unknown classes \['Car'\]"):
+        check_class_names(["Car", "Vehicle"], "x")
+    with pytest.raises(ConfigError, match="expected a list of class names"):
+        check_class_names("Pedestrian", "x")  # not split into letters

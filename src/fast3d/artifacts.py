@@ -61,19 +61,46 @@ def atomic_write_json(path: str | Path, obj, indent: int = 1, **kwargs) -> Path:
     return atomic_write(path, write, mode="w")
 
 
-def settings_changes(path: str | Path, record: dict) -> list[str] | None:
+def settings_changes(path: str | Path, record: dict,
+                     upgrade: Callable[[dict], dict] | None = None) -> list[str] | None:
     """Top-level keys in which the JSON object in ``path`` differs from ``record`` (compared as
     JSON reads ``record`` back, so tuples equal lists); ``None`` if ``path`` is missing, unreadable
-    or not an object. For folders that resume: results written with other settings must not be
-    mixed with new ones."""
+    or not an object. ``upgrade`` maps a record written by older code to the current layout
+    first. For folders that resume: results written with other settings must not be mixed with
+    new ones."""
     try:
         old = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
     if not isinstance(old, dict):
         return None
+    if upgrade is not None:
+        old = upgrade(old)
     new = json.loads(json.dumps(record))
     return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+
+
+def file_digest(path: str | Path) -> str | None:
+    """Short SHA-256 of a file's bytes (``None`` if it does not exist): which model file a
+    folder of results came from, even when it was re-trained into the same place."""
+    import hashlib
+    path = Path(path)
+    if not path.is_file():
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def model_identity(run_dir: str | Path) -> dict:
+    """What identifies a trained built-in detector for the results made with it: its folder
+    and the digests of its ``checkpoint.pt`` and ``calibration.json`` (a re-training or a new
+    calibration in the same folder changes them)."""
+    run_dir = Path(run_dir)
+    return {"model": str(run_dir.resolve()), "checkpoint": file_digest(run_dir / "checkpoint.pt"),
+            "calibration": file_digest(run_dir / "calibration.json")}
 
 
 def atomic_write_npz(path: str | Path, **arrays) -> Path:

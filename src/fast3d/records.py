@@ -29,10 +29,13 @@ CLASS_TO_ID: dict[str, int] = {name: i for i, name in enumerate(CLASS_NAMES)}
 
 
 def check_class_names(names, what: str) -> None:
-    """Refuse, with one line naming ``what``, class names not in :data:`CLASS_NAMES`."""
+    """Refuse, with one line naming ``what``, class names not in :data:`CLASS_NAMES` (and a
+    bare string, which is not a list of names)."""
+    from .errors import ConfigError
+    if isinstance(names, str):
+        raise ConfigError(f"{what}: expected a list of class names, got the string {names!r}")
     unknown = sorted(set(names) - set(CLASS_NAMES))
     if unknown:
-        from .errors import ConfigError
         raise ConfigError(f"{what}: unknown classes {unknown} (known: {', '.join(CLASS_NAMES)})")
 
 

@@ -61,11 +61,14 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     capsys.readouterr()
     assert main(same + ["--tta-horizontal-classes", "Pedestrian"]) == 2
     err = capsys.readouterr().err
-    assert "detected with other settings (tta differ)" in err and "--overwrite" in err
+    assert "detect.json records other settings (tta)" in err and "--overwrite" in err
     assert files[0].stat().st_mtime_ns == stamp
     assert main(same + ["--tta-horizontal-classes", "Pedestrian", "--overwrite"]) == 0
     assert json.loads((dets / "detect.json").read_text())["tta"]["horizontal_classes"] == ["Pedestrian"]
-    assert main(same[:-4] + ["--threads", "1"]) == 2  # no TTA now: refused as well
+    assert main(same[:-5] + ["--threads", "1"]) == 2  # no TTA now: refused as well
+    assert "other settings (tta)" in capsys.readouterr().err
+    # the record names the model's files: a re-calibration into the same folder is a change
+    assert len(rec["checkpoint"]) == 16 and rec["calibration"] is not None
     # fine-tuning: the model's (tiny) detector replaces the preset's (but for the second stage
     # the preset enables, added), the training settings are the preset's, and the weights start
     # from the model's
@@ -115,14 +118,15 @@ def test_bad_input_exits_2(tmp_path, dataset, capsys):
     assert main(["calibrate", "--model", str(tmp_path / "nope"), "--data", str(dataset)]) == 2
 
 
-def test_detect_tta_settings_reach_the_detector(tmp_path, monkeypatch, capsys):
+def test_detect_tta_settings_reach_the_detector(tmp_path, dataset, monkeypatch, capsys):
     import fast3d.detection
     import fast3d.detection.infer
     seen = []
     monkeypatch.setattr(fast3d.detection, "load_detector", lambda *a, **k: object())
     monkeypatch.setattr(fast3d.detection.infer, "detect_dataset",
                         lambda det, data, out, tta=None, **k: seen.append(tta) or [])
-    base = ["detect", "--model", "m", "--data", "d", "--out", str(tmp_path / "o"), "--threads", "1"]
+    base = ["detect", "--model", "m", "--data", str(dataset), "--out", str(tmp_path / "o"),
+            "--threads", "1"]
     assert main(base + ["--tta"]) == 0
     assert main(base + ["--tta", "--tta-horizontal", "--tta-threshold", "0.5"]) == 0
     assert main(base) == 0
@@ -136,3 +140,8 @@ def test_detect_tta_settings_reach_the_detector(tmp_path, monkeypatch, capsys):
     assert main(base + ["--tta", "--tta-horizontal-classes", "Truck"]) == 2
     assert "unknown classes ['Truck']" in capsys.readouterr().err
     assert main(base + ["--tta", "--tta-horizontal", "--tta-horizontal-classes", "Cyclist"]) == 2
+    assert main(base + ["--tta-threshold", "0.5"]) == 2
+    assert "--tta-threshold needs --tta" in capsys.readouterr().err
+    # the classes are a set: order and repeats do not change the folder's record
+    assert main(base + ["--tta", "--tta-horizontal-classes", "Pedestrian", "Cyclist", "Cyclist"]) == 0
+    assert seen[-1].horizontal_classes == ("Cyclist", "Pedestrian")

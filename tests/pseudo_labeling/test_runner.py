@@ -44,11 +44,22 @@ def test_files_resume_and_report(toy, tmp_path):
     assert sorted(s["sequence_id"] for s in again) == ["toy1", "toy2"]
     assert pseudo_label_dataset(ds, det_dir, "gt", out) == []
     # resuming with other settings would mix two runs' labels: refused, nothing removed
-    with pytest.raises(ConfigError, match=r"3 sequences were pseudo-labelled with other settings "
-                                          r"\(config, flow_source differ\)"):
+    with pytest.raises(ConfigError, match=r"holds 3 sequences pseudo-labelled with other settings "
+                                          r"\(config, flow_source\) than .*config.json records"):
         pseudo_label_dataset(ds, det_dir, "zero", out, PseudoLabelConfig(score_threshold=0.5))
     assert len(list((out / "final").glob("*.npz"))) == 3
-    assert json.loads((out / "config.json").read_text())["flow_source"] == "gt"
+    rec = json.loads((out / "config.json").read_text())
+    assert rec["flow_source"] == "gt" and rec["dataset"].startswith("ToyDataset:")
+    # a detections folder re-made by `fast3d detect` (its detect.json changed) is a change too
+    (det_dir / "detect.json").write_text('{"model": "another", "tta": null}')
+    with pytest.raises(ConfigError, match=r"other settings \(detections\)"):
+        pseudo_label_dataset(ds, det_dir, "gt", out)
+    (det_dir / "detect.json").unlink()
+    # a folder written by older code (the source's device, no TTA fields) still resumes
+    old = dict(rec, detections={"path": rec["detections"]["path"], "format": "fast3d",
+                                "device": "cpu"})
+    (out / "config.json").write_text(json.dumps(old))
+    assert pseudo_label_dataset(ds, det_dir, "gt", out) == []
     labels, gt, ids = read_stage_labels(out)
     assert ids == ["toy0", "toy1", "toy2"] and len(gt) == 45 and len(labels["raw"]) == 45
     rep = write_quality_report(out)

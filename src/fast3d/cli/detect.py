@@ -38,10 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
-    from pathlib import Path
 
     for flag, value in (("--tta-horizontal", args.tta_horizontal),
-                        ("--tta-horizontal-classes", args.tta_horizontal_classes)):
+                        ("--tta-horizontal-classes", args.tta_horizontal_classes),
+                        ("--tta-threshold", args.tta_threshold is not None)):
         if value and not args.tta:
             raise ConfigError(f"fast3d detect: {flag} needs --tta")
     if args.tta_horizontal and args.tta_horizontal_classes:
@@ -51,22 +51,27 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from ..artifacts import model_identity
+    from ..data import open_dataset
     from ..detection import TTAConfig, load_detector
-    from ..detection.infer import detect_dataset
+    from ..detection.infer import check_detection_folder, detect_dataset, detection_record
 
-    det = load_detector(args.model, device=args.device, batch_size=args.batch_size)
     tta = None
     if args.tta:
         tta = TTAConfig(vertical=not args.tta_horizontal,
-                        horizontal_classes=tuple(args.tta_horizontal_classes or ()))
+                        horizontal_classes=tuple(sorted(set(args.tta_horizontal_classes or ()))))
         if args.tta_threshold is not None:
             tta = replace(tta, score_threshold=args.tta_threshold)
+    settings = model_identity(args.model)
+    ids = args.sequences or open_dataset(args.data).sequence_ids()
+    # a folder of other settings is refused before the model is loaded
+    check_detection_folder(args.out, ids, detection_record(tta, settings), args.overwrite)
+    det = load_detector(args.model, device=args.device, batch_size=args.batch_size)
     bar = tqdm(desc="detect", unit="frame")
     t0 = time.perf_counter()
     paths = detect_dataset(det, args.data, args.out, tta=tta, sequences=args.sequences,
                            batch_size=args.batch_size, overwrite=args.overwrite,
-                           progress=lambda sid, n: bar.update(n),
-                           settings={"model": str(Path(args.model).resolve())})
+                           progress=lambda sid, n: bar.update(n), settings=settings)
     bar.close()
     if args.pcdet_pkl:
         _write_pcdet(args.data, paths, args.pcdet_pkl)

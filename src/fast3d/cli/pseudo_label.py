@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("fast3d pseudo-label: give --tta-horizontal or "
                           "--tta-horizontal-classes, not both")
     dets = (DetectionSource(args.model, "model", args.device, tta_vertical=not args.tta_horizontal,
-                            tta_horizontal_classes=tuple(args.tta_horizontal_classes or ()))
+                            tta_horizontal_classes=tuple(sorted(set(args.tta_horizontal_classes or ()))))
             if args.model else DetectionSource(args.detections, args.detections_format))
     cfg = PseudoLabelConfig()
     if args.config:

@@ -124,6 +124,42 @@ SETTINGS_FILE = "detect.json"
 """the settings a detection folder was written with (:func:`detect_dataset`)"""
 
 
+def detection_record(tta=None, settings: dict | None = None) -> dict:
+    """What ``detect.json`` holds: ``settings`` (e.g. :func:`fast3d.artifacts.model_identity`)
+    and the TTA settings (``None``: one scale)."""
+    from dataclasses import asdict
+    return {**(settings or {}), "tta": None if tta is None else asdict(tta)}
+
+
+def check_detection_folder(out_dir: str | Path, ids: list[str], record: dict,
+                           overwrite: bool) -> list[Path]:
+    """Whether ``out_dir`` may take detections of sequences ``ids`` made with ``record``; returns
+    the files an overwrite must remove first (those written with other settings), and raises a
+    one-line :class:`~fast3d.errors.ConfigError` where the folder holds files of other
+    settings and ``overwrite`` is off, or where an overwrite would keep some of them."""
+    from ..artifacts import settings_changes
+    from ..errors import ConfigError
+
+    out_dir = Path(out_dir)
+    written = sorted(out_dir.glob("*.npz")) if out_dir.is_dir() else []
+    changed = settings_changes(out_dir / SETTINGS_FILE, record)
+    if not written or changed == []:
+        return []
+    why = (f"{SETTINGS_FILE} records other settings ({', '.join(changed)})" if changed
+           else f"{SETTINGS_FILE} is missing or unreadable (written by an older fast3d?)")
+    n = f"{len(written)} detection file{'s' if len(written) != 1 else ''}"
+    if not overwrite:
+        raise ConfigError(f"{out_dir}: holds {n}, but {why}; redo them with overwrite "
+                          "(--overwrite) or use another output folder")
+    stale = sorted({p.stem for p in written} - set(ids))
+    if stale:
+        raise ConfigError(f"{out_dir}: an overwrite of the requested sequences would keep "
+                          f"{len(stale)} others made with the old settings "
+                          f"({', '.join(stale[:3])}{', ...' if len(stale) > 3 else ''}); detect "
+                          "every sequence or use another output folder")
+    return written
+
+
 def detect_dataset(detector, data: str | Path, out_dir: str | Path, tta=None,
                    sequences: list[str] | None = None, batch_size: int = 4, overwrite: bool = False,
                    progress=None, settings: dict | None = None) -> list[Path]:
@@ -132,37 +168,22 @@ def detect_dataset(detector, data: str | Path, out_dir: str | Path, tta=None,
     ``overwrite`` (files are atomic, so a killed run resumes). ``progress(sid, frames)`` is called
     after each sequence. Returns the files of all requested sequences.
 
-    ``out_dir/detect.json`` records what the files were detected with: ``settings`` (e.g. the
-    model's folder) and the TTA settings. Resuming into a folder written with other settings, or
-    by a version that wrote no record, is refused unless ``overwrite`` (which redoes every
-    requested sequence), so one folder never mixes two detectors' output."""
-    from dataclasses import asdict
-
-    from ..artifacts import atomic_write_json, settings_changes
+    ``out_dir/detect.json`` records what the files were detected with (:func:`detection_record`:
+    ``settings``, e.g. the model's identity, and the TTA settings). Resuming into a folder written
+    with other settings, or by a version that wrote no record, is refused unless ``overwrite``;
+    then the old files are removed before the new record is written, so a killed overwrite
+    resumes without mixing two detectors' output (:func:`check_detection_folder`)."""
+    from ..artifacts import atomic_write_json
     from ..data import open_dataset
     from ..data.boxes_io import write_sequence_boxes
-    from ..errors import ConfigError
 
     out_dir = Path(out_dir)
     ds = open_dataset(data)
     ids = ds.sequence_ids() if sequences is None else list(sequences)
-    record = {**(settings or {}), "tta": None if tta is None else asdict(tta)}
-    rec_path = out_dir / SETTINGS_FILE
-    written = sorted(out_dir.glob("*.npz")) if out_dir.is_dir() else []
-    changed = settings_changes(rec_path, record)
-    if written and changed != []:
-        why = (f"the folder was detected with other settings ({', '.join(changed)} differ)"
-               if changed else f"its {SETTINGS_FILE} is missing or unreadable (an older fast3d?)")
-        if not overwrite:
-            raise ConfigError(f"{out_dir}: {len(written)} detection files, but {why}; pass "
-                              "--overwrite or another --out")
-        stale = sorted({p.stem for p in written} - set(ids))
-        if stale:
-            raise ConfigError(f"{out_dir}: --overwrite would leave {len(stale)} sequences "
-                              f"({', '.join(stale[:3])}{', ...' if len(stale) > 3 else ''}) "
-                              f"detected with the old settings ({why}); detect every sequence or "
-                              "use another --out")
-    atomic_write_json(rec_path, record)
+    record = detection_record(tta, settings)
+    for old in check_detection_folder(out_dir, ids, record, overwrite):
+        old.unlink()
+    atomic_write_json(out_dir / SETTINGS_FILE, record)
     paths = []
     for sid in ids:
         path = out_dir / f"{sid}.npz"

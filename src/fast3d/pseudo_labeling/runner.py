@@ -180,18 +180,17 @@ def pseudo_label_dataset(dataset_path: str | Path | Dataset, detections: Detecti
     if not isinstance(detections, DetectionSource):
         detections = DetectionSource(str(detections))
     out = Path(out_dir)
-    source = asdict(replace(detections, path=str(Path(detections.path).resolve())))
-    source.pop("device")  # where a model ran does not change what a resume may add to
     record = {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-              "dataset": str(Path(spec.path).resolve()), "detections": source,
-              "flow_source": flow_source, "config": asdict(cfg)}
+              "dataset": _dataset_identity(dataset_path, spec), "detections": _source_identity(detections),
+              "flow_source": _resolved_if_folder(flow_source), "config": asdict(cfg)}
     finished = sorted((out / "final").glob("*.npz"))
-    changed = settings_changes(out / "config.json", record) if finished else []
+    changed = settings_changes(out / "config.json", record, _upgrade) if finished else []
     if changed != []:  # resuming with other settings would mix two runs' pseudo-labels
-        why = (f"other settings ({', '.join(changed)} differ)" if changed
-               else "a missing or unreadable config.json")
-        raise ConfigError(f"{out}: {len(finished)} sequences were pseudo-labelled with {why}; "
-                          "use another output folder or remove this one")
+        why = (f"other settings ({', '.join(changed)}) than {out / 'config.json'} records"
+               if changed else "settings lost: config.json is missing or unreadable")
+        n = f"{len(finished)} sequence{'s' if len(finished) != 1 else ''}"
+        raise ConfigError(f"{out}: holds {n} pseudo-labelled with {why}; use another output "
+                          "folder or remove this one")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "config.json", record)
     ids = list(sequences) if sequences is not None else ds.sequence_ids()
@@ -213,6 +212,54 @@ def pseudo_label_dataset(dataset_path: str | Path | Dataset, detections: Detecti
     if "pcdet" in exports:
         merge_pcdet_parts(out)
     return done
+
+
+def _resolved_if_folder(path: str) -> str:
+    return str(Path(path).resolve()) if Path(path).is_dir() else path
+
+
+def _dataset_identity(dataset_path, spec: DatasetSpec) -> str:
+    """A dataset folder's resolved path; for an open dataset object, its type and folder."""
+    if isinstance(dataset_path, Dataset):
+        where = getattr(dataset_path, "dir", dataset_path.root)
+        return f"{type(dataset_path).__qualname__}:{_resolved_if_folder(str(where))}"
+    return str(Path(spec.path).resolve())
+
+
+def _source_identity(detections: DetectionSource) -> dict:
+    """The detection source as ``config.json`` records it: its settings with the path resolved
+    (the device left out: where a model ran does not change what a resume may add to), plus
+    what the files came from: a model's identity (:func:`fast3d.artifacts.model_identity`), or
+    the ``detect.json`` of a folder written by ``fast3d detect``."""
+    import json
+
+    from ..artifacts import model_identity
+    rec = asdict(replace(detections, path=str(Path(detections.path).resolve())))
+    rec.pop("device")
+    if detections.format == "model":
+        rec["identity"] = model_identity(detections.path)
+    else:
+        try:
+            rec["identity"] = json.loads((Path(detections.path) / "detect.json").read_text())
+        except (OSError, ValueError):
+            rec["identity"] = None
+    return rec
+
+
+def _upgrade(old: dict) -> dict:
+    """A ``config.json`` of older code in today's layout: the detection source without its
+    device and with the TTA fields' defaults and no identity, the dataset path resolved."""
+    old = dict(old)
+    det = old.get("detections")
+    if isinstance(det, dict):
+        det = {"tta_vertical": True, "tta_horizontal_classes": [], "identity": None, **det}
+        det.pop("device", None)
+        if isinstance(det.get("path"), str):
+            det["path"] = str(Path(det["path"]).resolve())
+        old["detections"] = det
+    if isinstance(old.get("dataset"), str) and ":" not in old["dataset"]:
+        old["dataset"] = str(Path(old["dataset"]).resolve())
+    return old
 
 
 def _run_pool(jobs, workers, done, progress) -> None:

@@ -6,7 +6,8 @@ Frozen dataclasses with a docstring and a unit for every field; presets are Pyth
 - ``quick``: the README's main command. Source only, FAST3D and fully supervised (the rows of
   Table 1) with one detector on a few short simulated sequences; sized for <= 15 min on 2 cores.
 - ``full``: the benchmark. Both built-in detectors, more and longer sequences, every baseline
-  (naive self-training, Kalman tracker, SN) and every FAST3D ablation.
+  (naive self-training, Kalman tracker, SN), every FAST3D ablation, and FAST3D with x-y TTA for
+  pedestrians (:data:`FAST3D_XY_PEDESTRIANS`, not in the paper) beside the paper's FAST3D.
 
 :func:`config_to_dict` / :func:`config_from_dict` round-trip a :class:`RunConfig` through YAML
 (``config.yaml`` in the run folder).

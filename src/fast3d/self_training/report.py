@@ -19,7 +19,8 @@ Everything is rendered from one results dict (``results.json``, schema ``fast3d.
 
 with the IoU sets of the Waymo protocol (Sec. 4.1): strict 0.7 / 0.5 / 0.5 and loose 0.5 / 0.25 /
 0.25 for vehicle / pedestrian / cyclist. Method names: ``SO``, ``FAST3D``, ``FS``, ``SN``,
-``Naive ST``, ``Kalman tracker`` and ``FAST3D ...`` ablations.
+``Naive ST``, ``Kalman tracker`` and ``FAST3D ...`` variants: the ablations and the `full`
+preset's FAST3D with x-y TTA for pedestrians (whose goals are checked too, :data:`GOAL_ROWS`).
 """
 
 from __future__ import annotations
