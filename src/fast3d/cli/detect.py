@@ -6,6 +6,7 @@ import argparse
 
 from ..errors import ConfigError
 from .torch_args import add_torch_arguments, apply_threads
+from .tta_args import add_tta_scaling_arguments, tta_scaling
 
 HELP = "detect objects in every frame of a dataset with a trained model (optional 3-scale TTA)"
 
@@ -20,12 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "keep score >= 0.8 (Sec. 3.1)")
     parser.add_argument("--tta-threshold", type=float, default=None,
                         help="score kept after TTA (default 0.8, Sec. 3.1)")
-    parser.add_argument("--tta-horizontal", action="store_true",
-                        help="with --tta: scale x and y only, keeping z and the boxes' heights "
-                             "(not in the paper)")
-    parser.add_argument("--tta-horizontal-classes", nargs="+", metavar="CLASS",
-                        help="with --tta: scale x and y only for these classes' boxes, uniformly "
-                             "for the others (two more forward passes; not in the paper)")
+    add_tta_scaling_arguments(parser, "--tta")
     parser.add_argument("--sequences", nargs="+", help="only these sequence ids")
     parser.add_argument("--batch-size", type=int, default=4, help="frames per forward pass")
     add_torch_arguments(parser)
@@ -39,14 +35,9 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    for flag, value in (("--tta-horizontal", args.tta_horizontal),
-                        ("--tta-horizontal-classes", args.tta_horizontal_classes),
-                        ("--tta-threshold", args.tta_threshold is not None)):
-        if value and not args.tta:
-            raise ConfigError(f"fast3d detect: {flag} needs --tta")
-    if args.tta_horizontal and args.tta_horizontal_classes:
-        raise ConfigError("fast3d detect: --tta-horizontal scales every class in x and y; "
-                          "give it or --tta-horizontal-classes, not both")
+    scaling = tta_scaling(args, "detect", "--tta", args.tta)
+    if args.tta_threshold is not None and not args.tta:
+        raise ConfigError("fast3d detect: --tta-threshold needs --tta")
     apply_threads(args)
 
     from tqdm import tqdm
@@ -58,8 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     tta = None
     if args.tta:
-        tta = TTAConfig(vertical=not args.tta_horizontal,
-                        horizontal_classes=tuple(sorted(set(args.tta_horizontal_classes or ()))))
+        tta = TTAConfig(**scaling)
         if args.tta_threshold is not None:
             tta = replace(tta, score_threshold=args.tta_threshold)
     settings = model_identity(args.model)

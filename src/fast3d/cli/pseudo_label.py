@@ -10,6 +10,8 @@ import argparse
 import os
 from dataclasses import replace
 
+from .tta_args import add_tta_scaling_arguments, tta_scaling
+
 HELP = "flow-aware pseudo-labels (track, filter, correct, recover, complete) with a quality report"
 
 
@@ -19,12 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--detections", help="folder of detection files of the sequences")
     src.add_argument("--model", help="training run folder of a built-in detector (three-scale TTA)")
-    parser.add_argument("--tta-horizontal", action="store_true",
-                        help="with --model: TTA scales x and y only, keeping z and the boxes' "
-                             "heights (not in the paper)")
-    parser.add_argument("--tta-horizontal-classes", nargs="+", metavar="CLASS",
-                        help="with --model: x-y TTA for these classes, uniform for the others "
-                             "(not in the paper)")
+    add_tta_scaling_arguments(parser, "--model")
     parser.add_argument("--detections-format", default="fast3d", choices=("fast3d", "ab3dmot"),
                         help="format of --detections: project .npz files, or AB3DMOT's KITTI "
                              "tracking files (default fast3d)")
@@ -59,13 +56,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    if (args.tta_horizontal or args.tta_horizontal_classes) and not args.model:
-        raise ConfigError("fast3d pseudo-label: --tta-horizontal(-classes) needs --model")
-    if args.tta_horizontal and args.tta_horizontal_classes:
-        raise ConfigError("fast3d pseudo-label: give --tta-horizontal or "
-                          "--tta-horizontal-classes, not both")
-    dets = (DetectionSource(args.model, "model", args.device, tta_vertical=not args.tta_horizontal,
-                            tta_horizontal_classes=tuple(sorted(set(args.tta_horizontal_classes or ()))))
+    scaling = tta_scaling(args, "pseudo-label", "--model", bool(args.model))
+    dets = (DetectionSource(args.model, "model", args.device, tta_vertical=scaling["vertical"],
+                            tta_horizontal_classes=scaling["horizontal_classes"])
             if args.model else DetectionSource(args.detections, args.detections_format))
     cfg = PseudoLabelConfig()
     if args.config:
