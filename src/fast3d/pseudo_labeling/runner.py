@@ -181,7 +181,8 @@ def pseudo_label_dataset(dataset_path: str | Path | Dataset, detections: Detecti
         detections = DetectionSource(str(detections))
     out = Path(out_dir)
     record = {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION,
-              "dataset": _dataset_identity(dataset_path, spec), "detections": _source_identity(detections),
+              "dataset": _dataset_identity(dataset_path, spec),
+              "detections": _source_identity(detections),
               "flow_source": _resolved_if_folder(flow_source), "config": asdict(cfg)}
     finished = sorted((out / "final").glob("*.npz"))
     changed = settings_changes(out / "config.json", record, _upgrade) if finished else []
@@ -239,7 +240,7 @@ def _source_identity(detections: DetectionSource) -> dict:
     if detections.format == "model":
         rec["identity"] = model_identity(detections.path)
     else:
-        try:
+        try:  # fast3d.detection.infer.SETTINGS_FILE (not imported here: it pulls in torch)
             rec["identity"] = json.loads((Path(detections.path) / "detect.json").read_text())
         except (OSError, ValueError):
             rec["identity"] = None
