@@ -123,3 +123,28 @@ def test_tta_horizontal_for_some_classes_only():
     np.testing.assert_allclose(m.boxes[0, [3, 5]], [5.0, 1.5], rtol=1e-6)
     (both,) = detect_tta(TwoClassDetector(), [_tall_frame()], TTAConfig(vertical=False))
     assert sorted(both.classes.tolist()) == ["Pedestrian", "Vehicle"]
+
+
+def test_tta_passes_list_each_forward_pass_once():
+    from fast3d.detection import tta_passes
+    assert tta_passes(TTAConfig()) == [(0.8, True), (1.0, True), (1.2, True)]
+    assert tta_passes(TTAConfig(vertical=False)) == [(0.8, False), (1.0, True), (1.2, False)]
+    assert tta_passes(TTAConfig(horizontal_classes=("Pedestrian",))) == [
+        (0.8, True), (0.8, False), (1.0, True), (1.2, True), (1.2, False)]
+    assert tta_passes(TTAConfig(scales=(1.0,))) == [(1.0, True)]
+
+
+def test_merge_passes_is_detect_tta_from_stored_passes():
+    from fast3d.detection import merge_passes, tta_passes
+    from fast3d.detection.tta import detect_scaled
+    frames = [_tall_frame(), _frame()]
+    for cfg in (TTAConfig(), TTAConfig(vertical=False), TTAConfig(horizontal_classes=("Pedestrian",)),
+                TTAConfig(scales=(1.0,), score_threshold=0.0)):
+        per_pass = [detect_scaled(TwoClassDetector(), frames, s, v) for s, v in tta_passes(cfg)]
+        got, want = merge_passes(per_pass, cfg), detect_tta(TwoClassDetector(), frames, cfg)
+        assert [len(g) for g in got] == [len(w) for w in want]
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g.boxes, w.boxes)
+            assert g.classes.tolist() == w.classes.tolist()
+    with pytest.raises(ValueError, match="2 passes given for the 3"):
+        merge_passes([[], []], TTAConfig())

@@ -151,7 +151,8 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
     calls = []
     patched_detect = R.Run.detect_stage
 
-    def recording(self, name, model, tta, fit_labels=None, vertical=True, horizontal_classes=()):
+    def recording(self, name, model, tta, fit_labels=None, vertical=True, horizontal_classes=(),
+                  shared_passes=False):
         calls.append((name, tta, vertical))
         return patched_detect(self, name, model, tta, fit_labels)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
@@ -210,3 +211,58 @@ def test_the_detector_preset_may_be_a_training_yaml(tmp_path):
         assert cfg.detector.head == head and cfg.detector.refiner.iou_score
         assert cfg.lr == 0.002 and cfg.epochs == 3
     assert not R.Run(_cfg(), tmp_path / "run2").train_cfg("center").detector.refiner.iou_score
+
+
+class _ExtentDetector:
+    """A scale-aware stand-in: per frame a Vehicle and a Pedestrian box from the cloud's extent,
+    scored by it, so each test-time pass finds something else. Counts its forward passes."""
+
+    calls = 0
+
+    def detect(self, frames):
+        import numpy as np
+        from fast3d.records import Boxes
+        type(self).calls += 1
+        out = []
+        for f in frames:
+            p = f.points[:, :3].astype(float)
+            ext = np.ptp(p, axis=0)
+            box = [*p.mean(0), 4.0, 2.0, float(ext[2]) / 4, 0.0]
+            score = float(np.clip(ext[2] / 10.0, 0.0, 1.0))
+            out.append(Boxes(np.array([box, [box[0] + 5, box[1], box[2], 0.8, 0.6, 1.7, 0.0]]),
+                             np.array(["Vehicle", "Pedestrian"]), scores=np.array([score, 1 - score])))
+        return out
+
+
+def test_tta_variants_share_the_source_models_forward_passes(tmp_path, monkeypatch):
+    """The paper's TTA, TTA with x-y scaling for pedestrians and no TTA detect from the same
+    stored passes: each pass runs once, and each merge equals detect_tta on the model."""
+    from fast3d.detection import TTAConfig, detect_tta
+    monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _ExtentDetector())
+    _ExtentDetector.calls = 0
+    run = R.Run(_cfg(), tmp_path / "run", log=lambda m: None, progress=False)
+    run.simulate()
+    seqs = run.split("target_train")
+    variants = {"detect_tta": (True, {}),
+                "detect_tta_xy_pedestrian": (True, {"horizontal_classes": ("Pedestrian",)}),
+                "detect_1x": (False, {})}
+    dirs = {k: run.detect_stage(f"center/so/{k}", tmp_path / "model", tta, shared_passes=True, **kw)
+            for k, (tta, kw) in variants.items()}
+    passes = sorted(p.name for p in (tmp_path / "run/center/so/passes").iterdir())
+    assert passes == ["0.8_xy", "0.8_xyz", "1", "1.2_xy", "1.2_xyz"]
+    assert _ExtentDetector.calls == 5 * len(seqs)
+    for k, (tta, kw) in variants.items():
+        tcfg = (TTAConfig(score_threshold=0.0, **kw) if tta
+                else TTAConfig(scales=(1.0,), score_threshold=0.0))
+        got = S.read_box_folder(dirs[k], [q.sequence_id for q in seqs])
+        for seq, per in zip(seqs, got):
+            want = detect_tta(_ExtentDetector(), S.frames_of(seq), tcfg)
+            assert [b.boxes.tolist() for b in per] == [b.boxes.tolist() for b in want], k
+            assert [b.classes.tolist() for b in per] == [b.classes.tolist() for b in want], k
+    # the merges differ (the per-class variant's pedestrians come from the x-y passes)
+    a, b = (S.read_box_folder(dirs[k], [seqs[0].sequence_id])[0] for k in ("detect_tta", "detect_tta_xy_pedestrian"))
+    assert any(x.boxes.tolist() != y.boxes.tolist() for x, y in zip(a, b))
+    # a finished merged stage is kept as it is: nothing runs again
+    before = _ExtentDetector.calls
+    run.detect_stage("center/so/detect_tta", tmp_path / "model", True, shared_passes=True)
+    assert _ExtentDetector.calls == before

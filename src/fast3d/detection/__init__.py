@@ -21,13 +21,13 @@ from .infer import BuiltinDetector, calibrate_run, load_detector
 from .interface import Detector, PrecomputedDetector
 from .samples import DatasetSamples
 from .train import train_detector
-from .tta import TTAConfig, detect_tta
+from .tta import TTAConfig, detect_tta, merge_passes, tta_passes
 
 __all__ = ["CalibrationConfig", "ScoreCalibration", "fit_calibration", "load_calibration",
            "calibrate_run", "PRESETS", "AugmentConfig", "DetectorConfig", "GridConfig", "TrainConfig",
            "load_config", "save_config", "with_head", "with_view", "BuiltinDetector", "load_detector",
            "Detector", "PrecomputedDetector", "DatasetSamples", "train_detector", "TTAConfig",
-           "detect_tta", "train_from_folder"]
+           "detect_tta", "merge_passes", "train_from_folder", "tta_passes"]
 
 
 def train_from_folder(data, cfg, out_dir, labels=None, device="auto", resume=True, progress=True):

@@ -90,18 +90,41 @@ def detect_scaled(detector: Detector, frames: list[Frame], factor: float,
     return [d.with_(boxes=scale_boxes(d.boxes, 1.0 / factor, vertical)) for d in dets]
 
 
-def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConfig()) -> list[Boxes]:
-    """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
-    per_scale = []
+def tta_passes(cfg: TTAConfig) -> list[tuple[float, bool]]:
+    """The forward passes of ``cfg``, in order: ``(scale, vertical)``; the unscaled pass once, as
+    ``(1.0, True)``. With :attr:`TTAConfig.horizontal_classes` every other scale has two passes,
+    the uniformly scaled one first. Passes with the same key give the same detections for any
+    config, so a run computes each once for all of its TTA variants."""
     split = cfg.vertical and bool(cfg.horizontal_classes)  # both scalings, each for its classes
-    flat = np.asarray(cfg.horizontal_classes, dtype=object)
+    out: list[tuple[float, bool]] = []
     for s in cfg.scales:
         if s == 1.0:
-            per_scale.append(detector.detect(frames))
+            out.append((1.0, True))
             continue
-        for vertical in ((True, False) if split else (cfg.vertical,)):
-            dets = detect_scaled(detector, frames, s, vertical)
-            if split:
-                dets = [d.select(np.isin(d.classes.astype(object), flat) != vertical) for d in dets]
-            per_scale.append(dets)
-    return [merge_detections([p[i] for p in per_scale], cfg) for i in range(len(frames))]
+        out += [(s, v) for v in ((True, False) if split else (cfg.vertical,))]
+    return out
+
+
+def merge_passes(per_pass: list[list[Boxes]], cfg: TTAConfig) -> list[Boxes]:
+    """Merge the detections of the passes of ``cfg`` (``per_pass[k]``: pass ``tta_passes(cfg)[k]``,
+    per frame): where both scalings run, a scaled pass keeps only its classes (the horizontal
+    classes from the x-y pass, the others from the uniform one); then :func:`merge_detections`."""
+    passes = tta_passes(cfg)
+    if len(per_pass) != len(passes):
+        raise ValueError(f"{len(per_pass)} passes given for the {len(passes)} of {cfg}")
+    split = cfg.vertical and bool(cfg.horizontal_classes)
+    flat = np.asarray(cfg.horizontal_classes, dtype=object)
+    kept = []
+    for (s, vertical), dets in zip(passes, per_pass):
+        if split and s != 1.0:
+            dets = [d.select(np.isin(d.classes.astype(object), flat) != vertical) for d in dets]
+        kept.append(dets)
+    n = {len(k) for k in kept}
+    if len(n) > 1:
+        raise ValueError(f"the passes hold different numbers of frames: {sorted(n)}")
+    return [merge_detections([k[i] for k in kept], cfg) for i in range(n.pop() if n else 0)]
+
+
+def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConfig()) -> list[Boxes]:
+    """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
+    return merge_passes([detect_scaled(detector, frames, s, v) for s, v in tta_passes(cfg)], cfg)

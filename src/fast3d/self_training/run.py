@@ -9,7 +9,9 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1;
                                       detect_tta_xy[_<classes>]: TTA without vertical
-                                      scaling, for every class or those named)
+                                      scaling, for every class or those named), merged from
+    <head>/so/passes/1, <s>_<xyz|xy>  its forward passes at each test-time scale (all scores;
+                                      each run once for every variant that uses it)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
     <head>/<method>/cycle<k>/train    re-trained from the previous model (4 epochs, AdamW peak 1e-3)
     <head>/<method>/cycle<k>/eval     scored on target val
@@ -238,17 +240,24 @@ class Run:
         return load_detector(model, self.cfg.device, calibrated=calibrated)
 
     def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None,
-                     vertical: bool = True, horizontal_classes: tuple[str, ...] = ()) -> Path:
+                     vertical: bool = True, horizontal_classes: tuple[str, ...] = (),
+                     shared_passes: bool = False) -> Path:
         """Detections of the target training split (``vertical``, ``horizontal_classes``: those
         of :class:`TTAConfig`); with ``fit_labels`` (the folder of the pseudo-labels ``model``
         was re-trained on) the model's calibration is refitted on them first
-        (:func:`.steps.self_calibrate`)."""
+        (:func:`.steps.self_calibrate`). With ``shared_passes`` (the source model's detections,
+        which every method's cycle 1 starts from) each forward pass is a stage of its own,
+        ``<name's folder>/passes/1`` or ``passes/<scale>_<xyz|xy>``, that every TTA variant of
+        the run merges from, so a pass two variants share runs once (the same boxes as one
+        :func:`~fast3d.detection.detect_tta` stage)."""
         from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
         tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical,
                           horizontal_classes=tuple(horizontal_classes)) if tta
                 else TTAConfig(scales=(1.0,), score_threshold=0.0))
         seqs = self.split("target_train")
+        if shared_passes and fit_labels is None:
+            return self._merged_stage(name, model, tcfg, seqs)
 
         def work(d: Path):
             det = self._detector(model, calibrated=fit_labels is None)
@@ -261,6 +270,30 @@ class Run:
                      + (f" (inherited: {cal['inherited']})" if cal["inherited"] else ""))
             return {**res, "calibration": cal}
         self.store.run(name, work)
+        return self.out / name / "detections"
+
+    def _merged_stage(self, name: str, model: Path, tcfg, seqs) -> Path:
+        """:meth:`detect_stage` from shared pass stages (a finished ``name`` is kept as it is)."""
+        from ..detection import tta_passes
+        if self.store.result(name) is not None:
+            self.store.run(name, lambda d: {})  # logs that it is done
+        else:
+            folder = name.rsplit("/", 1)[0]
+            loaded: list = []
+
+            def detector():
+                if not loaded:
+                    loaded.append(self._detector(model))
+                return loaded[0]
+            dirs = []
+            for s, v in tta_passes(tcfg):
+                pname = f"{folder}/passes/" + ("1" if s == 1.0 else f"{s:g}_{'xyz' if v else 'xy'}")
+                self.store.run(pname, lambda d, s=s, v=v: S.pass_split(
+                    detector(), seqs, d / "detections", s, v, self.progress))
+                dirs.append(self.out / pname / "detections")
+            ids = [q.sequence_id for q in seqs]
+            self.store.run(name, lambda d: {**S.merge_split(dirs, ids, d / "detections", tcfg),
+                                            "passes": [p.parent.name for p in dirs]})
         return self.out / name / "detections"
 
     def flow_dir(self, estimator: str) -> Path:
@@ -306,7 +339,7 @@ class Run:
         def make_labels(model: Path, cycle: int):
             if cycle == 1:
                 det = self.detect_stage(f"{head}/so/detect_{_tta_kind(method)}", model,
-                                        method.tta, **_tta_args(method))
+                                        method.tta, shared_passes=True, **_tta_args(method))
             else:
                 prev = f"{base}/cycle{cycle - 1}/labels"
                 fit = (self.out / prev / self.store.result(prev)["final_stage"]

@@ -50,6 +50,39 @@ def detect_split(detector, sequences, out_dir: Path, tta, progress: bool = True)
     return {"sequences": len(sequences), "boxes": int(boxes)}
 
 
+def pass_split(detector, sequences, out_dir: Path, scale: float, vertical: bool,
+               progress: bool = True) -> dict:
+    """One test-time pass (:func:`fast3d.detection.tta.tta_passes`) of every sequence into
+    ``out_dir``: all of the detector's boxes on the cloud scaled by ``scale``, in original scale."""
+    from ..detection.tta import detect_scaled
+    boxes = 0
+    with _bar(f"detect {out_dir.parent.name}", len(sequences), progress) as bar:
+        for seq in sequences:
+            path = seq_file(out_dir, seq.sequence_id)
+            if path.is_file():
+                boxes += sum(len(b) for b in read_box_folder(out_dir, [seq.sequence_id])[0])
+            else:
+                dets = detect_scaled(detector, frames_of(seq), scale, vertical)
+                write_box_folder(out_dir, seq.sequence_id, dets)
+                boxes += sum(len(b) for b in dets)
+            bar.update(1)
+    return {"sequences": len(sequences), "boxes": int(boxes)}
+
+
+def merge_split(pass_dirs: list[Path], sequence_ids: list[str], out_dir: Path, tta) -> dict:
+    """The TTA detections of ``tta`` from its passes' folders (``pass_dirs[k]``: pass ``k`` of
+    :func:`fast3d.detection.tta.tta_passes`), every sequence into ``out_dir``: the same boxes as
+    :func:`detect_split` with ``tta``."""
+    from ..detection.tta import merge_passes
+    boxes = 0
+    for sid in sequence_ids:
+        per_pass = [read_box_folder(d, [sid])[0] for d in pass_dirs]
+        merged = merge_passes(per_pass, tta)
+        write_box_folder(out_dir, sid, merged)
+        boxes += sum(len(b) for b in merged)
+    return {"sequences": len(sequence_ids), "boxes": int(boxes)}
+
+
 def self_calibrate(model_dir: Path, raw_dir: Path, label_dir: Path, sequence_ids: list[str],
                    out_dir: Path) -> dict:
     """Refit a re-trained model's score calibration on the pseudo-labels it was trained on.
