@@ -134,17 +134,46 @@ def test_tta_passes_list_each_forward_pass_once():
     assert tta_passes(TTAConfig(scales=(1.0,))) == [(1.0, True)]
 
 
-def test_merge_passes_is_detect_tta_from_stored_passes():
+def _old_detect_tta(detector, frames, cfg):
+    """detect_tta as it was before the passes were split out (commit c46bb57): the reference."""
+    from fast3d.detection.tta import detect_scaled, merge_detections
+    per_scale = []
+    split = cfg.vertical and bool(cfg.horizontal_classes)
+    flat = np.asarray(cfg.horizontal_classes, dtype=object)
+    for s in cfg.scales:
+        if s == 1.0:
+            per_scale.append(detector.detect(frames))
+            continue
+        for vertical in ((True, False) if split else (cfg.vertical,)):
+            dets = detect_scaled(detector, frames, s, vertical)
+            if split:
+                dets = [d.select(np.isin(d.classes.astype(object), flat) != vertical) for d in dets]
+            per_scale.append(dets)
+    return [merge_detections([p[i] for p in per_scale], cfg) for i in range(len(frames))]
+
+
+@pytest.mark.parametrize("cfg", [
+    TTAConfig(), TTAConfig(vertical=False), TTAConfig(horizontal_classes=("Pedestrian",)),
+    TTAConfig(horizontal_classes=("Pedestrian",), score_threshold=0.0),
+    TTAConfig(scales=(1.0,), score_threshold=0.0), TTAConfig(scales=(0.8, 1.2)),
+    TTAConfig(scales=(0.8, 0.8, 1.0, 1.0), horizontal_classes=("Vehicle",))])
+def test_detect_tta_from_passes_matches_the_single_loop(tmp_path, cfg):
+    """Passes written to disk and merged (as a run does) give the single loop's boxes."""
+    from fast3d.data.boxes_io import read_sequence_boxes, write_sequence_boxes
     from fast3d.detection import merge_passes, tta_passes
     from fast3d.detection.tta import detect_scaled
     frames = [_tall_frame(), _frame()]
-    for cfg in (TTAConfig(), TTAConfig(vertical=False), TTAConfig(horizontal_classes=("Pedestrian",)),
-                TTAConfig(scales=(1.0,), score_threshold=0.0)):
-        per_pass = [detect_scaled(TwoClassDetector(), frames, s, v) for s, v in tta_passes(cfg)]
-        got, want = merge_passes(per_pass, cfg), detect_tta(TwoClassDetector(), frames, cfg)
-        assert [len(g) for g in got] == [len(w) for w in want]
+    stored = []
+    for k, (s, v) in enumerate(tta_passes(cfg)):
+        path = write_sequence_boxes(tmp_path / f"{k}.npz", "s", detect_scaled(TwoClassDetector(), frames, s, v))
+        stored.append(read_sequence_boxes(path)[1])
+    want = _old_detect_tta(TwoClassDetector(), frames, cfg)
+    for got in (merge_passes(stored, cfg), detect_tta(TwoClassDetector(), frames, cfg)):
+        assert len(got) == len(want)
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g.boxes, w.boxes)
+            np.testing.assert_array_equal(g.scores, w.scores)
             assert g.classes.tolist() == w.classes.tolist()
-    with pytest.raises(ValueError, match="2 passes given for the 3"):
-        merge_passes([[], []], TTAConfig())
+    assert detect_tta(TwoClassDetector(), [], cfg) == []
+    with pytest.raises(ValueError, match="passes given for the"):
+        merge_passes([[]] * (len(tta_passes(cfg)) + 1), cfg)

@@ -47,8 +47,9 @@ def patched(monkeypatch):
     monkeypatch.setattr(R.Run, "train_cfg", lambda self, head: TINY)
     orig = R.Run.detect_stage
 
-    def detect_stage(self, name, model, tta, fit_labels=None, **tta_settings):
-        return orig(self, name, model, False, fit_labels)  # noisy GT has no scaled versions
+    def detect_stage(self, name, model, tta, fit_labels=None, shared_passes=False, **tta_settings):
+        # noisy GT has no scaled versions: the unscaled pass only
+        return orig(self, name, model, False, fit_labels, shared_passes=shared_passes)
     monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _NoisyGT())
     monkeypatch.setattr(R.Run, "detect_stage", detect_stage)
     yield
@@ -153,8 +154,8 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
 
     def recording(self, name, model, tta, fit_labels=None, vertical=True, horizontal_classes=(),
                   shared_passes=False):
-        calls.append((name, tta, vertical))
-        return patched_detect(self, name, model, tta, fit_labels)
+        calls.append((name, tta, vertical, shared_passes))
+        return patched_detect(self, name, model, tta, fit_labels, shared_passes=shared_passes)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
     method = replace(FAST3D, flow="zero", tta_cycles=when, tta_vertical=vertical)
     cfg = replace(_cfg(), methods=(method,),
@@ -162,8 +163,9 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
                   fully_supervised=False)
     R.run_main(cfg, tmp_path / "run", log=lambda m: None, progress=False)
     # a method whose TTA keeps the height gets its own source-model detections
-    assert calls[0] == ("center/so/detect_tta" + ("" if vertical else "_xy"), True, vertical)
-    assert calls[1] == ("center/fast3d/cycle2/detect", when == "all", vertical)
+    assert calls[0] == ("center/so/detect_tta" + ("" if vertical else "_xy"), True, vertical, True)
+    assert calls[1] == ("center/fast3d/cycle2/detect", when == "all", vertical, False)
+    assert (tmp_path / "run/center/so/passes/1/done.json").is_file()  # cycle 1 merged from passes
 
 
 @pytest.mark.parametrize("recalibrate", [True, False])
@@ -235,34 +237,54 @@ class _ExtentDetector:
 
 
 def test_tta_variants_share_the_source_models_forward_passes(tmp_path, monkeypatch):
-    """The paper's TTA, TTA with x-y scaling for pedestrians and no TTA detect from the same
-    stored passes: each pass runs once, and each merge equals detect_tta on the model."""
+    """The paper's TTA, x-y TTA for pedestrians, x-y TTA and no TTA detect from the same stored
+    passes of the calibrated source model: each pass runs once, and each merge equals
+    detect_tta on the model."""
+    import shutil
+
+    import numpy as np
     from fast3d.detection import TTAConfig, detect_tta
-    monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True: _ExtentDetector())
+    loads = []  # the calibrated flag of every model loaded
+    monkeypatch.setattr(R.Run, "_detector", lambda self, model, calibrated=True:
+                        loads.append(calibrated) or _ExtentDetector())
     _ExtentDetector.calls = 0
-    run = R.Run(_cfg(), tmp_path / "run", log=lambda m: None, progress=False)
+    logs = []
+    run = R.Run(_cfg(), tmp_path / "run", log=logs.append, progress=False)
     run.simulate()
     seqs = run.split("target_train")
     variants = {"detect_tta": (True, {}),
                 "detect_tta_xy_pedestrian": (True, {"horizontal_classes": ("Pedestrian",)}),
+                "detect_tta_xy": (True, {"vertical": False}),
                 "detect_1x": (False, {})}
     dirs = {k: run.detect_stage(f"center/so/{k}", tmp_path / "model", tta, shared_passes=True, **kw)
             for k, (tta, kw) in variants.items()}
     passes = sorted(p.name for p in (tmp_path / "run/center/so/passes").iterdir())
     assert passes == ["0.8_xy", "0.8_xyz", "1", "1.2_xy", "1.2_xyz"]
-    assert _ExtentDetector.calls == 5 * len(seqs)
+    # calibrated, loaded once by each variant with passes of its own (the first two)
+    assert _ExtentDetector.calls == 5 * len(seqs) and loads == [True, True]
     for k, (tta, kw) in variants.items():
         tcfg = (TTAConfig(score_threshold=0.0, **kw) if tta
                 else TTAConfig(scales=(1.0,), score_threshold=0.0))
         got = S.read_box_folder(dirs[k], [q.sequence_id for q in seqs])
         for seq, per in zip(seqs, got):
             want = detect_tta(_ExtentDetector(), S.frames_of(seq), tcfg)
-            assert [b.boxes.tolist() for b in per] == [b.boxes.tolist() for b in want], k
-            assert [b.classes.tolist() for b in per] == [b.classes.tolist() for b in want], k
+            assert len(per) == len(want) == len(seq)
+            for g, w in zip(per, want):
+                np.testing.assert_array_equal(g.boxes, w.boxes, err_msg=k)
+                np.testing.assert_array_equal(g.scores, w.scores, err_msg=k)
+                assert g.classes.tolist() == w.classes.tolist(), k
     # the merges differ (the per-class variant's pedestrians come from the x-y passes)
     a, b = (S.read_box_folder(dirs[k], [seqs[0].sequence_id])[0] for k in ("detect_tta", "detect_tta_xy_pedestrian"))
     assert any(x.boxes.tolist() != y.boxes.tolist() for x, y in zip(a, b))
-    # a finished merged stage is kept as it is: nothing runs again
+    # resuming: a finished merge is kept without its passes, and their time still counts
+    shutil.rmtree(tmp_path / "run/center/so/passes/1.2_xyz")
+    again = R.Run(_cfg(), tmp_path / "run", log=logs.append, progress=False)
     before = _ExtentDetector.calls
-    run.detect_stage("center/so/detect_tta", tmp_path / "model", True, shared_passes=True)
-    assert _ExtentDetector.calls == before
+    again.detect_stage("center/so/detect_tta", tmp_path / "model", True, shared_passes=True)
+    assert _ExtentDetector.calls == before and logs[-1].endswith("[center/so/detect_tta] done earlier, skipped")
+    assert {"center/so/passes/0.8_xyz", "center/so/passes/1"} <= set(again.store.timings)
+    # a pass killed half-way is finished, not restarted: only its missing sequences run
+    shutil.rmtree(tmp_path / "run/center/so/detect_tta")
+    before = _ExtentDetector.calls
+    again.detect_stage("center/so/detect_tta", tmp_path / "model", True, shared_passes=True)
+    assert _ExtentDetector.calls == before + len(seqs)  # 1.2_xyz again, the other two kept

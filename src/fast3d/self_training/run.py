@@ -66,6 +66,15 @@ def _tta_kind(method: MethodConfig) -> str:
     return "tta"
 
 
+def pass_name(scale: float, vertical: bool) -> str:
+    """Folder name of a test-time pass under ``<head>/so/passes``: ``1`` (unscaled; the same
+    for either scaling) or ``<scale>_xyz`` / ``<scale>_xy`` (``repr`` of the scale, so two scales
+    never share a name)."""
+    if scale == 1.0:
+        return "1"
+    return f"{float(scale)!r}_{'xyz' if vertical else 'xy'}"
+
+
 def _tta_args(method: MethodConfig) -> dict:
     return {"vertical": method.tta_vertical,
             "horizontal_classes": tuple(method.tta_horizontal_classes)}
@@ -275,25 +284,29 @@ class Run:
     def _merged_stage(self, name: str, model: Path, tcfg, seqs) -> Path:
         """:meth:`detect_stage` from shared pass stages (a finished ``name`` is kept as it is)."""
         from ..detection import tta_passes
-        if self.store.result(name) is not None:
+        folder = name.rsplit("/", 1)[0]
+        done = self.store.result(name)
+        if done is not None:
+            for p in done.get("passes", []):  # their time counts in the run's stage timings
+                self.store.result(f"{folder}/passes/{p}")
             self.store.run(name, lambda d: {})  # logs that it is done
-        else:
-            folder = name.rsplit("/", 1)[0]
-            loaded: list = []
+            return self.out / name / "detections"
+        loaded: list = []
 
-            def detector():
-                if not loaded:
-                    loaded.append(self._detector(model))
-                return loaded[0]
-            dirs = []
-            for s, v in tta_passes(tcfg):
-                pname = f"{folder}/passes/" + ("1" if s == 1.0 else f"{s:g}_{'xyz' if v else 'xy'}")
-                self.store.run(pname, lambda d, s=s, v=v: S.pass_split(
-                    detector(), seqs, d / "detections", s, v, self.progress))
-                dirs.append(self.out / pname / "detections")
-            ids = [q.sequence_id for q in seqs]
-            self.store.run(name, lambda d: {**S.merge_split(dirs, ids, d / "detections", tcfg),
-                                            "passes": [p.parent.name for p in dirs]})
+        def detector():
+            if not loaded:
+                loaded.append(self._detector(model))
+            return loaded[0]
+        dirs = []
+        for s, v in tta_passes(tcfg):
+            pname = f"{folder}/passes/{pass_name(s, v)}"
+            self.store.run(pname, lambda d, s=s, v=v: {
+                "scale": s, "vertical": v,
+                **S.pass_split(detector(), seqs, d / "detections", s, v, self.progress)})
+            dirs.append(self.out / pname / "detections")
+        ids = [q.sequence_id for q in seqs]
+        self.store.run(name, lambda d: {**S.merge_split(dirs, ids, d / "detections", tcfg),
+                                        "passes": [p.parent.name for p in dirs]})
         return self.out / name / "detections"
 
     def flow_dir(self, estimator: str) -> Path:
