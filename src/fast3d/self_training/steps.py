@@ -32,22 +32,29 @@ def _bar(desc: str, total: int, enabled: bool):
 
 
 # ----------------------------------------------------------------------------- detection
-def detect_split(detector, sequences, out_dir: Path, tta, progress: bool = True) -> dict:
-    """Detections of every sequence into ``out_dir`` (``tta``: a ``TTAConfig`` or ``None``)."""
-    from ..detection import detect_tta
+def _detect_each(sequences, out_dir: Path, desc: str, detect: Callable[[list[Frame]], list[Boxes]],
+                 progress: bool) -> dict:
+    """``detect(frames)`` of every sequence into ``out_dir``; sequences already written are kept."""
     boxes = 0
-    with _bar(f"detect {out_dir.parent.name}/{out_dir.name}", len(sequences), progress) as bar:
+    with _bar(desc, len(sequences), progress) as bar:
         for seq in sequences:
             path = seq_file(out_dir, seq.sequence_id)
             if path.is_file():
                 boxes += sum(len(b) for b in read_box_folder(out_dir, [seq.sequence_id])[0])
             else:
-                frames = frames_of(seq)
-                dets = detect_tta(detector, frames, tta) if tta is not None else detector.detect(frames)
+                dets = detect(frames_of(seq))
                 write_box_folder(out_dir, seq.sequence_id, dets)
                 boxes += sum(len(b) for b in dets)
             bar.update(1)
     return {"sequences": len(sequences), "boxes": int(boxes)}
+
+
+def detect_split(detector, sequences, out_dir: Path, tta, progress: bool = True) -> dict:
+    """Detections of every sequence into ``out_dir`` (``tta``: a ``TTAConfig`` or ``None``)."""
+    from ..detection import detect_tta
+    return _detect_each(sequences, out_dir, f"detect {out_dir.parent.name}/{out_dir.name}",
+                        lambda frames: detect_tta(detector, frames, tta) if tta is not None
+                        else detector.detect(frames), progress)
 
 
 def pass_split(detector, sequences, out_dir: Path, scale: float, vertical: bool,
@@ -55,18 +62,8 @@ def pass_split(detector, sequences, out_dir: Path, scale: float, vertical: bool,
     """One test-time pass (:func:`fast3d.detection.tta.tta_passes`) of every sequence into
     ``out_dir``: all of the detector's boxes on the cloud scaled by ``scale``, in original scale."""
     from ..detection.tta import detect_scaled
-    boxes = 0
-    with _bar(f"detect {out_dir.parent.name}", len(sequences), progress) as bar:
-        for seq in sequences:
-            path = seq_file(out_dir, seq.sequence_id)
-            if path.is_file():
-                boxes += sum(len(b) for b in read_box_folder(out_dir, [seq.sequence_id])[0])
-            else:
-                dets = detect_scaled(detector, frames_of(seq), scale, vertical)
-                write_box_folder(out_dir, seq.sequence_id, dets)
-                boxes += sum(len(b) for b in dets)
-            bar.update(1)
-    return {"sequences": len(sequences), "boxes": int(boxes)}
+    return _detect_each(sequences, out_dir, f"detect {out_dir.parent.name}",
+                        lambda frames: detect_scaled(detector, frames, scale, vertical), progress)
 
 
 def merge_split(pass_dirs: list[Path], sequence_ids: list[str], out_dir: Path, tta) -> dict:
