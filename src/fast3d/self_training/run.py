@@ -24,6 +24,7 @@ Target labels are read only by the ``eval`` stages and the report's pseudo-label
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -291,12 +292,7 @@ class Run:
                 self.store.result(f"{folder}/passes/{p}")
             self.store.run(name, lambda d: {})  # logs that it is done
             return self.out / name / "detections"
-        loaded: list = []
-
-        def detector():
-            if not loaded:
-                loaded.append(self._detector(model))
-            return loaded[0]
+        detector = functools.cache(lambda: self._detector(model))  # loaded once, if a pass runs
         dirs = []
         for s, v in tta_passes(tcfg):
             pname = f"{folder}/passes/{pass_name(s, v)}"

@@ -1,0 +1,82 @@
+"""Score a ``fast3d run`` folder's stored test-time passes one by one, and merges of subsets of
+the scales (Sec. 3.1; issue 9).
+
+Each pass of the source model is a stage of the run (``<head>/so/passes/<name>``, all scores).
+This keeps each pass's boxes at confidence >= 0.8 and scores them against the target training
+split's ground truth with :func:`fast3d.evaluation.pseudo_label_quality` (strict IoU: 0.7
+vehicles, 0.5 pedestrians and cyclists; +-60 deg, < 75 m, as the pipeline's labels), then the
+same for the uniform TTA merged (:func:`fast3d.detection.merge_passes`, per-class NMS) from every
+subset of the scales given by ``--subsets``. The full set reproduces the run's
+``so/detect_tta`` stage at the 0.8 threshold. It shows whether the NMS keeps the scale that
+undoes the source size bias (session 23: it does not, for the anchor head's vehicles).
+
+Target labels are used here to *measure*; the pipeline never reads them.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_run_passes.py --run /tmp/s23/anc --head anchor
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fast3d.data import open_dataset
+from fast3d.data.boxes_io import read_sequence_boxes
+from fast3d.detection import TTAConfig, merge_passes, tta_passes
+from fast3d.evaluation import pseudo_label_quality
+from fast3d.evaluation.waymo import STRICT_IOU
+from fast3d.self_training.run import pass_name
+
+
+def quality(labels, gt, classes) -> str:
+    q = pseudo_label_quality(labels, gt, {"strict": STRICT_IOU}, ranges=None, fov_deg=60.0,
+                             max_range=75.0)
+    cells = []
+    for cls in classes:
+        r = q.get(f"strict/{cls}/all")
+        if r is None:
+            cells += ["-"] * 3
+            continue
+        p = "-" if r["precision"] is None else f"{100 * r['precision']:.1f}"
+        cells += [str(r["num_pred"]), p, f"{100 * r['recall']:.1f}"]
+    return " | ".join(cells)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a fast3d run folder")
+    ap.add_argument("--head", default="center")
+    ap.add_argument("--classes", nargs="+", default=["Vehicle", "Pedestrian"])
+    ap.add_argument("--subsets", nargs="+", default=["0.8,1.0,1.2", "0.8,1.0", "0.8", "1.0"],
+                    help="comma-separated scale sets to merge (uniform scaling)")
+    ap.add_argument("--threshold", type=float, default=0.8)
+    args = ap.parse_args()
+    passes = args.run / args.head / "so" / "passes"
+    if not passes.is_dir():
+        raise SystemExit(f"{passes}: no stored passes (a run made before session 23?)")
+    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
+    ids = ds.sequence_ids()
+    gt = [ds.sequence(s).frame(i).boxes for s in ids for i in range(len(ds.sequence(s)))]
+
+    def read(name: str) -> list:
+        return [read_sequence_boxes(passes / name / "detections" / f"{s}.npz")[1] for s in ids]
+
+    head = " | ".join(f"{c} labels | {c} precision | {c} recall" for c in args.classes)
+    print(f"{args.run}, {args.head}: {len(ids)} sequences, {len(gt)} frames; score >= "
+          f"{args.threshold}, strict IoU, +-60 deg, < 75 m\n")
+    print(f"| boxes | {head} |\n|---|" + "---|" * (3 * len(args.classes)))
+    for d in sorted(p for p in passes.iterdir() if (p / "done.json").is_file()):
+        boxes = [b.select(b.scores >= args.threshold) for per in read(d.name) for b in per]
+        print(f"| pass {d.name} | {quality(boxes, gt, args.classes)} |")
+    for sub in args.subsets:
+        cfg = TTAConfig(scales=tuple(float(x) for x in sub.split(",")),
+                        score_threshold=args.threshold)
+        stored = [read(pass_name(s, v)) for s, v in tta_passes(cfg)]
+        merged = [b for k in range(len(ids)) for b in merge_passes([p[k] for p in stored], cfg)]
+        print(f"| merged {sub} | {quality(merged, gt, args.classes)} |")
+
+
+if __name__ == "__main__":
+    main()
