@@ -6,9 +6,12 @@ This keeps each pass's boxes at confidence >= 0.8 and scores them against the ta
 split's ground truth with :func:`fast3d.evaluation.pseudo_label_quality` (strict IoU: 0.7
 vehicles, 0.5 pedestrians and cyclists; +-60 deg, < 75 m, as the pipeline's labels), then the
 same for the uniform TTA merged (:func:`fast3d.detection.merge_passes`, per-class NMS) from every
-subset of the scales given by ``--subsets``. The full set reproduces the run's
-``so/detect_tta`` stage at the 0.8 threshold. It shows whether the NMS keeps the scale that
-undoes the source size bias (session 23: it does not, for the anchor head's vehicles).
+subset of the scales given by ``--subsets``, with each merge of ``--merges``
+(:attr:`fast3d.detection.TTAConfig.merge`: ``nms``, the paper's, or ``tightest``, the smallest
+box holding the object's points). The full set with ``nms`` reproduces the run's
+``so/detect_tta`` stage at the 0.8 threshold. It shows whether the merge keeps the scale that
+undoes the source size bias (session 23: score-ranked NMS does not, for the anchor head's
+vehicles; session 24: the tightest merge, compared).
 
 Target labels are used here to *measure*; the pipeline never reads them.
 
@@ -51,6 +54,7 @@ def main() -> None:
     ap.add_argument("--classes", nargs="+", default=["Vehicle", "Pedestrian"])
     ap.add_argument("--subsets", nargs="+", default=["0.8,1.0,1.2", "0.8,1.0", "0.8", "1.0"],
                     help="comma-separated scale sets to merge (uniform scaling)")
+    ap.add_argument("--merges", nargs="+", default=["nms", "tightest"], choices=("nms", "tightest"))
     ap.add_argument("--threshold", type=float, default=0.8)
     args = ap.parse_args()
     passes = args.run / args.head / "so" / "passes"
@@ -71,11 +75,15 @@ def main() -> None:
         boxes = [b.select(b.scores >= args.threshold) for per in read(d.name) for b in per]
         print(f"| pass {d.name} | {quality(boxes, gt, args.classes)} |")
     for sub in args.subsets:
-        cfg = TTAConfig(scales=tuple(float(x) for x in sub.split(",")),
-                        score_threshold=args.threshold)
-        stored = [read(pass_name(s, v)) for s, v in tta_passes(cfg)]
-        merged = [b for k in range(len(ids)) for b in merge_passes([p[k] for p in stored], cfg)]
-        print(f"| merged {sub} | {quality(merged, gt, args.classes)} |")
+        for merge in args.merges:
+            cfg = TTAConfig(scales=tuple(float(x) for x in sub.split(",")),
+                            score_threshold=args.threshold, merge=merge)
+            stored = [read(pass_name(s, v)) for s, v in tta_passes(cfg)]
+            merged = []
+            for k, sid in enumerate(ids):  # one sequence's points in memory at a time
+                frames = list(ds.sequence(sid)) if merge == "tightest" else None
+                merged += merge_passes([p[k] for p in stored], cfg, frames)
+            print(f"| merged {sub}, {merge} | {quality(merged, gt, args.classes)} |")
 
 
 if __name__ == "__main__":

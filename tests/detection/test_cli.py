@@ -65,6 +65,10 @@ def test_train_then_detect(tmp_path, dataset, capsys):
     assert files[0].stat().st_mtime_ns == stamp
     assert main(same + ["--tta-horizontal-classes", "Pedestrian", "--overwrite"]) == 0
     assert json.loads((dets / "detect.json").read_text())["tta"]["horizontal_classes"] == ["Pedestrian"]
+    assert "merge" not in rec["tta"]  # the paper's NMS: recorded as before the option existed
+    assert main(same + ["--tta-merge", "tightest", "--overwrite"]) == 0
+    assert json.loads((dets / "detect.json").read_text())["tta"]["merge"] == "tightest"
+    assert len(read_sequence_boxes(files[0])[1]) == 3
     assert main(same[:-5] + ["--threads", "1"]) == 2  # no TTA now: refused as well
     assert "other settings (tta)" in capsys.readouterr().err
     # the record names the model's files: a re-calibration into the same folder is a change

@@ -66,3 +66,11 @@ def test_overwrite_of_some_sequences_and_old_folders(data, tmp_path):
     with pytest.raises(ConfigError, match="missing or unreadable"):
         check_detection_folder(out, ids, rec_b, overwrite=False)
     assert len(check_detection_folder(out, ids, rec_b, overwrite=True)) == 3
+
+
+def test_detection_record_names_the_tightest_merge_only_where_it_is_used():
+    from fast3d.detection import TTAConfig
+    old = detection_record(TTAConfig(), {"model": "A"})["tta"]
+    assert "merge" not in old and "tight_share" not in old  # as folders written before it
+    tight = detection_record(TTAConfig(merge="tightest"), {"model": "A"})["tta"]
+    assert tight["merge"] == "tightest" and tight["tight_share"] == 1.0

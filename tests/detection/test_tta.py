@@ -177,3 +177,93 @@ def test_detect_tta_from_passes_matches_the_single_loop(tmp_path, cfg):
     assert detect_tta(TwoClassDetector(), [], cfg) == []
     with pytest.raises(ValueError, match="passes given for the"):
         merge_passes([[]] * (len(tta_passes(cfg)) + 1), cfg)
+
+
+def _car_points(length=4.6, width=2.0, height=1.6, x0=20.0, n=12, ground=True):
+    """A car's surface points (its box at x0, 0, height / 2) and, optionally, flat ground."""
+    a, b = 0.48 * length, 0.48 * width  # inside the box, not on its faces
+    gx, gy, gz = np.meshgrid(np.linspace(-a, a, n), np.linspace(-b, b, n),
+                             np.linspace(0.35, 0.98 * height, n), indexing="ij")
+    car = np.column_stack([gx.ravel() + x0, gy.ravel(), gz.ravel()])
+    parts = [car]
+    if ground:
+        ux, uy = np.meshgrid(np.linspace(x0 - 6, x0 + 6, 60), np.linspace(-4, 4, 40), indexing="ij")
+        parts.append(np.column_stack([ux.ravel(), uy.ravel(), np.full(ux.size, 0.05)]))
+    return np.concatenate(parts).astype(np.float32)
+
+
+def _scaled_candidates(x0=20.0):
+    """The same car as three passes see it: too small (1 / 1.2 of the size), right, too large
+    (1 / 0.8), the too-small one most confident (as the anchor head's passes, session 24)."""
+    sizes = [(3.83, 1.67, 1.33), (4.6, 2.0, 1.6), (5.75, 2.5, 2.0)]
+    boxes = np.array([[x0, 0, h / 2, l, w, h, 0.0] for l, w, h in sizes])
+    return boxes, np.array([0.95, 0.9, 0.93])
+
+
+def test_tightest_merge_keeps_the_box_that_fits_the_points_not_the_most_confident():
+    from fast3d.detection.tta import tightest_in_clusters
+    boxes, scores = _scaled_candidates()
+    cls = np.array(["Vehicle"] * 3)
+    cfg = dict(iou_threshold=0.25, share=1.0, floor=0.3, min_score=0.8)
+    assert tightest_in_clusters(boxes, scores, cls, _car_points(), **cfg).tolist() == [1]
+    # a smaller object: the smallest box now holds all of its points (either shift direction)
+    small = _car_points(3.8, 1.6, 1.3)
+    assert tightest_in_clusters(boxes, scores, cls, small, **cfg).tolist() == [0]
+    # without the floor the ground under the large box outweighs the car's points
+    assert tightest_in_clusters(boxes, scores, cls, _car_points(), **{**cfg, "floor": 0.0}).tolist() == [2]
+    # the NMS merge keeps the most confident box
+    pb = [Boxes(boxes[[k]], cls[[k]], scores=scores[[k]]) for k in range(3)]
+    nms = merge_detections(pb, TTAConfig())
+    tight = merge_detections(pb, TTAConfig(merge="tightest"), _car_points())
+    assert nms.boxes[0, 3] == pytest.approx(3.83) and tight.boxes[0, 3] == pytest.approx(4.6)
+    assert tight.scores.tolist() == [pytest.approx(0.9)]  # the kept box keeps its own score
+
+
+def test_tightest_merge_groups_classes_and_scores():
+    from fast3d.detection.tta import tightest_in_clusters
+    boxes, scores = _scaled_candidates()
+    far = boxes + np.array([30.0, 0, 0, 0, 0, 0, 0])
+    pts = np.concatenate([_car_points(), _car_points(x0=50.0)])
+    allb = np.concatenate([boxes, far, boxes[[1]]])
+    alls = np.concatenate([scores * 0.9, scores, [0.99]])
+    cls = np.array(["Vehicle"] * 6 + ["Cyclist"])
+    keep = tightest_in_clusters(allb, alls, cls, pts, 0.25, 0.9, 0.3, 0.8)
+    # one box per group and class, by descending group score: the cyclist, the far car, the near car
+    assert keep.tolist() == [6, 4, 1]
+    # a right-sized box below the confidence threshold is not chosen; a group with no box
+    # above it keeps its most confident one (dropped later by the threshold)
+    low = np.array([0.95, 0.5, 0.93])
+    assert tightest_in_clusters(boxes, low, cls[:3], _car_points(), 0.25, 0.9, 0.3, 0.8).tolist() == [2]
+    assert tightest_in_clusters(boxes, low * 0.5, cls[:3], _car_points(), 0.25, 0.9, 0.3, 0.8).tolist() == [0]
+    assert tightest_in_clusters(np.zeros((0, 7)), np.zeros(0), cls[:0], pts, 0.25, 0.9, 0.3, 0.8).size == 0
+
+
+def test_tightest_merge_needs_points_and_valid_settings():
+    from fast3d.detection import merge_passes
+    cfg = TTAConfig(merge="tightest")
+    b = Boxes(np.array([[10, 0, 0.8, 4, 2, 1.6, 0]]), np.array(["Vehicle"]), scores=np.array([0.9]))
+    with pytest.raises(ValueError, match="needs the frame's points"):
+        merge_detections([b], cfg)
+    with pytest.raises(ValueError, match="needs the 1 frames' points, got none"):
+        merge_passes([[b]] * 3, cfg)
+    with pytest.raises(ConfigError, match="merge must be"):
+        TTAConfig(merge="wbf")
+    with pytest.raises(ConfigError, match="tight_share"):
+        TTAConfig(merge="tightest", tight_share=0.0)
+
+
+def test_tightest_merge_from_stored_passes_matches_detect_tta(tmp_path):
+    from fast3d.data.boxes_io import read_sequence_boxes, write_sequence_boxes
+    from fast3d.detection import merge_passes, tta_passes
+    from fast3d.detection.tta import detect_scaled
+    cfg = TTAConfig(merge="tightest", score_threshold=0.0)
+    frames = [_tall_frame(), _frame()]
+    stored = [read_sequence_boxes(write_sequence_boxes(
+        tmp_path / f"{k}.npz", "s", detect_scaled(TwoClassDetector(), frames, s, v)))[1]
+        for k, (s, v) in enumerate(tta_passes(cfg))]
+    want = detect_tta(TwoClassDetector(), frames, cfg)
+    got = merge_passes(stored, cfg, frames)
+    assert [len(w) for w in want] == [len(g) for g in got] and sum(map(len, want)) > 0
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g.boxes, w.boxes)
+        np.testing.assert_array_equal(g.scores, w.scores)

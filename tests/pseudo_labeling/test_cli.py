@@ -74,9 +74,13 @@ def test_cli_model_tta_settings(tmp_path, capsys, monkeypatch):
     assert main(base + ["--model", str(tmp_path)]) == 0
     assert main(base + ["--model", str(tmp_path), "--tta-horizontal"]) == 0
     assert main(base + ["--model", str(tmp_path), "--tta-horizontal-classes", "Pedestrian"]) == 0
-    assert [(d.format, d.tta_vertical, d.tta_horizontal_classes) for d in seen] == [
-        ("model", True, ()), ("model", False, ()), ("model", True, ("Pedestrian",))]
+    assert main(base + ["--model", str(tmp_path), "--tta-merge", "tightest"]) == 0
+    assert [(d.format, d.tta_vertical, d.tta_horizontal_classes, d.tta_merge) for d in seen] == [
+        ("model", True, (), "nms"), ("model", False, (), "nms"),
+        ("model", True, ("Pedestrian",), "nms"), ("model", True, (), "tightest")]
     assert main(base + ["--detections", str(tmp_path), "--tta-horizontal"]) == 2
     assert "needs --model" in capsys.readouterr().err
+    assert main(base + ["--detections", str(tmp_path), "--tta-merge", "tightest"]) == 2
+    assert "--tta-merge needs --model" in capsys.readouterr().err
     assert main(base + ["--model", str(tmp_path), "--tta-horizontal-classes", "Bus"]) == 2
     assert "unknown classes ['Bus']" in capsys.readouterr().err

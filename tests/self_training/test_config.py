@@ -124,5 +124,9 @@ def test_tta_stage_names():
     assert _tta_kind(MethodConfig("b", tta_vertical=False)) == "tta_xy"
     assert _tta_kind(MethodConfig("c", tta_horizontal_classes=("Pedestrian", "Cyclist"))) == \
         "tta_xy_cyclist_pedestrian"
+    assert _tta_kind(MethodConfig("e", tta_merge="tightest")) == "tta_tightest"
+    assert _tta_kind(MethodConfig("f", tta=False, tta_merge="tightest")) == "1x"
+    with pytest.raises(ConfigError, match=r"methods\['g'\].tta_merge must be"):
+        MethodConfig("g", tta_merge="wbf")
     with pytest.raises(ConfigError, match=r"methods\['d'\].tta_horizontal_classes: unknown classes \['Car'\]"):
         MethodConfig("d", tta_horizontal_classes=("Car",))

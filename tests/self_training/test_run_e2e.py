@@ -153,7 +153,7 @@ def test_tta_runs_on_the_source_model_only_by_default(tmp_path, patched, monkeyp
     patched_detect = R.Run.detect_stage
 
     def recording(self, name, model, tta, fit_labels=None, vertical=True, horizontal_classes=(),
-                  shared_passes=False):
+                  merge="nms", shared_passes=False):
         calls.append((name, tta, vertical, shared_passes))
         return patched_detect(self, name, model, tta, fit_labels, shared_passes=shared_passes)
     monkeypatch.setattr(R.Run, "detect_stage", recording)
@@ -237,7 +237,8 @@ class _ExtentDetector:
 
 
 def test_tta_variants_share_the_source_models_forward_passes(tmp_path, monkeypatch):
-    """The paper's TTA, x-y TTA for pedestrians, x-y TTA and no TTA detect from the same stored
+    """The paper's TTA, x-y TTA for pedestrians, x-y TTA, no TTA and the tightest merge detect
+    from the same stored
     passes of the calibrated source model: each pass runs once, and each merge equals
     detect_tta on the model."""
     import shutil
@@ -255,7 +256,8 @@ def test_tta_variants_share_the_source_models_forward_passes(tmp_path, monkeypat
     variants = {"detect_tta": (True, {}),
                 "detect_tta_xy_pedestrian": (True, {"horizontal_classes": ("Pedestrian",)}),
                 "detect_tta_xy": (True, {"vertical": False}),
-                "detect_1x": (False, {})}
+                "detect_1x": (False, {}),
+                "detect_tta_tightest": (True, {"merge": "tightest"})}
     dirs = {k: run.detect_stage(f"center/so/{k}", tmp_path / "model", tta, shared_passes=True, **kw)
             for k, (tta, kw) in variants.items()}
     passes = sorted(p.name for p in (tmp_path / "run/center/so/passes").iterdir())

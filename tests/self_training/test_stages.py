@@ -100,10 +100,11 @@ def test_a_bool_setting_added_since_matches_its_default():
     from fast3d.self_training.run import EXTENDS
     new = [config_to_dict(FAST3D)]
     old = [{k: v for k, v in new[0].items()
-            if k not in ("tta_vertical", "tta_horizontal_classes")}]  # written before they existed
+            if k not in ("tta_vertical", "tta_horizontal_classes", "tta_merge")}]  # written before they existed
     assert new[0]["tta_vertical"] is True and EXTENDS["methods"](old, new)
     assert not EXTENDS["methods"](old, [dict(new[0], tta_vertical=False)])
     assert not EXTENDS["methods"](old, [dict(new[0], tta_horizontal_classes=["Pedestrian"])])
+    assert not EXTENDS["methods"](old, [dict(new[0], tta_merge="tightest")])
     # before tta_cycles existed TTA ran in every cycle, which is not its default: refused
     older = [{k: v for k, v in old[0].items() if k != "tta_cycles"}]
     assert not EXTENDS["methods"](older, new)

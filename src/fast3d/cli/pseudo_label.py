@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     scaling = tta_scaling(args, "pseudo-label", "--model", bool(args.model))
     dets = (DetectionSource(args.model, "model", args.device, tta_vertical=scaling["vertical"],
-                            tta_horizontal_classes=scaling["horizontal_classes"])
+                            tta_horizontal_classes=scaling["horizontal_classes"],
+                            tta_merge=scaling["merge"])
             if args.model else DetectionSource(args.detections, args.detections_format))
     cfg = PseudoLabelConfig()
     if args.config:

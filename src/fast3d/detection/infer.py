@@ -126,9 +126,14 @@ SETTINGS_FILE = "detect.json"
 
 def detection_record(tta=None, settings: dict | None = None) -> dict:
     """What ``detect.json`` holds: ``settings`` (e.g. :func:`fast3d.artifacts.model_identity`)
-    and the TTA settings (``None``: one scale)."""
+    and the TTA settings (``None``: one scale); the ``tightest`` merge's settings only where it
+    merges, so a folder written before they existed still resumes."""
     from dataclasses import asdict
-    return {**(settings or {}), "tta": None if tta is None else asdict(tta)}
+    rec = None if tta is None else asdict(tta)
+    if rec is not None and rec["merge"] == "nms":
+        for key in ("merge", "tight_share", "tight_floor", "tight_min_score"):
+            rec.pop(key)
+    return {**(settings or {}), "tta": rec}
 
 
 def check_detection_folder(out_dir: str | Path, ids: list[str], record: dict,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import ConfigError
-from ..geometry import nms_bev, scale_boxes
+from ..geometry import count_points_in_boxes, iou_bev, nms_bev, scale_boxes
 from ..records import Boxes, Frame, check_class_names
 from .interface import Detector
 
@@ -54,7 +54,36 @@ class TTAConfig:
     the default here; the `full` run preset has it as a row of its own
     (:data:`fast3d.self_training.config.FAST3D_XY_PEDESTRIANS`)."""
 
+    merge: str = "nms"
+    """how a class's overlapping boxes from the passes become one: ``nms``, the paper's
+    score-ranked NMS (Sec. 3.1), or ``tightest`` (not in the paper): the boxes are grouped by the
+    same NMS, and each group keeps, of its boxes with confidence >= :attr:`tight_min_score`, the
+    smallest that holds at least :attr:`tight_share` of the points the fullest of them holds
+    (:func:`tightest_in_clusters`; the frame's points above each box's lowest
+    :attr:`tight_floor` metres, so ground points do not count). The passes' confidences barely
+    differ, so score-ranked NMS keeps a box of a wrong scale about as often as the right one: a
+    too-small box loses the object's points, a too-large one holds no more of them than the
+    right one. Measured on the anchor head's passes (`full` data, seed 0, target training
+    split, score >= 0.8, strict IoU; ``benchmarks/bench_run_passes.py``, session 24): Vehicle
+    precision / recall 66.5 / 49.2 % (``nms``) -> 72.6 / 53.7 % (``tightest``), Pedestrian
+    54.4 / 35.2 -> 55.3 / 35.8 %; the pass at 0.8 alone: 85.5 / 55.3 % vehicles."""
+    tight_share: float = 1.0
+    """``tightest``: share of the fullest box's points a box must hold to be kept (fraction).
+    1: the boxes holding the most points, the smallest of them. Chosen on the target training
+    split's labels (seed 0; Vehicle precision 69.3 / 72.3 / 72.6 % at 0.9 / 0.98 / 1), so
+    weakly supervised, not label-free; the held-out sets judge it"""
+    tight_floor: float = 0.3
+    """``tightest``: metres at the bottom of each box whose points are not counted (ground)"""
+    tight_min_score: float = 0.8
+    """``tightest``: the confidence a group's box needs to be chosen: the pseudo-labels'
+    threshold (Sec. 3.1), so a chosen box is not dropped later when the merge keeps all scores;
+    a group without such a box keeps its highest-scored one"""
+
     def __post_init__(self) -> None:
+        if self.merge not in ("nms", "tightest"):
+            raise ConfigError(f"TTA merge must be 'nms' or 'tightest', got {self.merge!r}")
+        if not 0.0 < self.tight_share <= 1.0 or self.tight_floor < 0.0:
+            raise ConfigError("TTA tight_share must lie in (0, 1] and tight_floor be >= 0")
         if not self.scales or any(s <= 0 for s in self.scales):
             raise ConfigError(f"TTA scales must be positive, got {self.scales}")
         if not 0.0 <= self.nms_iou <= 1.0 or not 0.0 <= self.score_threshold <= 1.0:
@@ -70,13 +99,67 @@ def scale_frame(frame: Frame, factor: float, vertical: bool = True) -> Frame:
     return replace(frame, points=pts, boxes=None)
 
 
-def merge_detections(per_scale: list[Boxes], cfg: TTAConfig) -> Boxes:
-    """Concatenate boxes (already in original scale), per-class NMS, keep ``score >= threshold``."""
+def tightest_in_clusters(boxes, scores, classes, points, iou_threshold: float, share: float,
+                         floor: float, min_score: float) -> np.ndarray:
+    """Indices of one box per group of overlapping boxes, by descending group score.
+
+    Groups are those of greedy per-class BEV NMS (:func:`fast3d.geometry.nms_bev`): each kept
+    box and the boxes it suppresses. Of a group's boxes with ``score >= min_score`` (none: its
+    highest-scored box), the one kept is the smallest in volume that holds at least ``share`` of
+    the points the fullest of them holds, points counted above each box's lowest ``floor``
+    metres. ``points``: ``(P, >=3)`` in the boxes' frame.
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    c = np.asarray(classes).reshape(-1)
+    if b.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    lifted = b.copy()
+    lift = np.minimum(floor, 0.5 * b[:, 5])
+    lifted[:, 2] += 0.5 * lift
+    lifted[:, 5] -= lift
+    held = count_points_in_boxes(np.asarray(points)[:, :3], lifted)
+    volume = b[:, 3] * b[:, 4] * b[:, 5]
+    out, first = [], []
+    for cls in np.unique(c):
+        idx = np.flatnonzero(c == cls)
+        idx = idx[np.argsort(-s[idx], kind="stable")]
+        iou = iou_bev(b[idx], b[idx])
+        free = np.ones(len(idx), dtype=bool)
+        for k in range(len(idx)):
+            if not free[k]:
+                continue
+            group = np.flatnonzero(free & (iou[k] > iou_threshold))
+            group = np.union1d(group, [k])
+            free[group] = False
+            members = idx[group]
+            ok = members[s[members] >= min_score]
+            if len(ok) == 0:
+                pick = idx[k]
+            else:
+                ok = ok[held[ok] >= share * held[ok].max()]
+                pick = ok[np.argmin(volume[ok])]
+            out.append(pick)
+            first.append(s[idx[k]])
+    order = np.argsort(-np.asarray(first), kind="stable")
+    return np.asarray(out, dtype=np.int64)[order]
+
+
+def merge_detections(per_scale: list[Boxes], cfg: TTAConfig, points=None) -> Boxes:
+    """Concatenate boxes (already in original scale), merge overlapping ones per class
+    (:attr:`TTAConfig.merge`; ``tightest`` needs the frame's ``points``), keep
+    ``score >= threshold``."""
     cat = Boxes.concatenate(per_scale)
     cat = cat.select(cat.scores >= cfg.score_threshold)
     if len(cat) == 0:
         return cat
-    keep = nms_bev(cat.boxes, cat.scores, cfg.nms_iou, classes=cat.classes)
+    if cfg.merge == "tightest":
+        if points is None:
+            raise ValueError("TTA merge 'tightest' needs the frame's points")
+        keep = tightest_in_clusters(cat.boxes, cat.scores, cat.classes, points, cfg.nms_iou,
+                                    cfg.tight_share, cfg.tight_floor, cfg.tight_min_score)
+    else:
+        keep = nms_bev(cat.boxes, cat.scores, cfg.nms_iou, classes=cat.classes)
     return cat.select(keep)
 
 
@@ -105,10 +188,12 @@ def tta_passes(cfg: TTAConfig) -> list[tuple[float, bool]]:
     return out
 
 
-def merge_passes(per_pass: list[list[Boxes]], cfg: TTAConfig) -> list[Boxes]:
+def merge_passes(per_pass: list[list[Boxes]], cfg: TTAConfig,
+                 frames: list[Frame] | None = None) -> list[Boxes]:
     """Merge the detections of the passes of ``cfg`` (``per_pass[k]``: pass ``tta_passes(cfg)[k]``,
     per frame): where both scalings run, a scaled pass keeps only its classes (the horizontal
-    classes from the x-y pass, the others from the uniform one); then :func:`merge_detections`."""
+    classes from the x-y pass, the others from the uniform one); then :func:`merge_detections`
+    (``frames``: the frames detected, whose points the ``tightest`` merge needs)."""
     passes = tta_passes(cfg)
     if len(per_pass) != len(passes):
         raise ValueError(f"{len(per_pass)} passes given for the {len(passes)} of {cfg}")
@@ -122,9 +207,16 @@ def merge_passes(per_pass: list[list[Boxes]], cfg: TTAConfig) -> list[Boxes]:
     n = {len(k) for k in kept}
     if len(n) > 1:
         raise ValueError(f"the passes hold different numbers of frames: {sorted(n)}")
-    return [merge_detections([k[i] for k in kept], cfg) for i in range(n.pop() if n else 0)]
+    count = n.pop() if n else 0
+    if cfg.merge == "tightest" and (frames is None or len(frames) != count):
+        raise ValueError(f"TTA merge 'tightest' needs the {count} frames' points, got "
+                         f"{'none' if frames is None else len(frames)}")
+    return [merge_detections([k[i] for k in kept], cfg,
+                             frames[i].points if frames is not None else None)
+            for i in range(count)]
 
 
 def detect_tta(detector: Detector, frames: list[Frame], cfg: TTAConfig = TTAConfig()) -> list[Boxes]:
     """Detections of ``frames`` with multi-scale test-time augmentation (sensor frame)."""
-    return merge_passes([detect_scaled(detector, frames, s, v) for s, v in tta_passes(cfg)], cfg)
+    return merge_passes([detect_scaled(detector, frames, s, v) for s, v in tta_passes(cfg)], cfg,
+                        frames)

@@ -253,7 +253,8 @@ def _upgrade(old: dict) -> dict:
     old = dict(old)
     det = old.get("detections")
     if isinstance(det, dict):
-        det = {"tta_vertical": True, "tta_horizontal_classes": [], "identity": None, **det}
+        det = {"tta_vertical": True, "tta_horizontal_classes": [], "tta_merge": "nms",
+               "identity": None, **det}
         det.pop("device", None)
         if isinstance(det.get("path"), str):
             det["path"] = str(Path(det["path"]).resolve())

@@ -8,8 +8,9 @@ Detections (``DetectionSource``, sensor frame, one ``list[Boxes]`` per sequence)
   per-class sub-folders), converted with the KITTI tracking dataset's calibration;
 - ``model``: the built-in detector of a training run (:func:`fast3d.detection.load_detector`)
   with three-scale test-time augmentation (Sec. 3.1), all scores kept (thresholding is the
-  pipeline's next stage); ``tta_vertical`` / ``tta_horizontal_classes`` choose the scaling as
-  :class:`fast3d.detection.TTAConfig`'s fields of those names (not in the paper).
+  pipeline's next stage); ``tta_vertical`` / ``tta_horizontal_classes`` / ``tta_merge`` choose
+  the scaling and the merge as :class:`fast3d.detection.TTAConfig`'s fields of those names (not
+  in the paper).
 
 Flow (``flow_source``): ``"gt"`` (the dataset's ground-truth flow, e.g. the simulator's), an
 estimator name of :data:`fast3d.flow.interface.ESTIMATORS` (``"icp"``, ``"nn"``, ``"zero"``), or a
@@ -40,11 +41,14 @@ class DetectionSource:
     """``model``: TTA scales the points' height too (the paper's uniform scaling)"""
     tta_horizontal_classes: tuple[str, ...] = ()
     """``model``: classes whose TTA boxes come from the cloud scaled in x and y only"""
+    tta_merge: str = "nms"
+    """``model``: how the scales' boxes merge (:attr:`fast3d.detection.TTAConfig.merge`)"""
 
     def __post_init__(self) -> None:
         if self.format not in DETECTION_FORMATS:
             raise ConfigError(f"detection format must be one of {DETECTION_FORMATS}, got {self.format!r}")
-        if self.format != "model" and (not self.tta_vertical or self.tta_horizontal_classes):
+        if self.format != "model" and (not self.tta_vertical or self.tta_horizontal_classes
+                                       or self.tta_merge != "nms"):
             raise ConfigError("TTA settings apply to detections of a model only")
         check_class_names(self.tta_horizontal_classes, "TTA horizontal classes")
         if not Path(self.path).exists():
@@ -92,7 +96,8 @@ class DetectionSource:
                 torch.set_num_threads(1)
             det = _DETECTORS[self.path] = load_detector(self.path, device=self.device)
         return detect_tta(det, frames, TTAConfig(score_threshold=0.0, vertical=self.tta_vertical,
-                                                 horizontal_classes=tuple(self.tta_horizontal_classes)))
+                                                 horizontal_classes=tuple(self.tta_horizontal_classes),
+                                                 merge=self.tta_merge))
 
 
 _DETECTORS: dict = {}  # one loaded detector per worker process

@@ -147,6 +147,9 @@ class MethodConfig:
     tta_horizontal_classes: tuple[str, ...] = ()
     """classes whose TTA boxes come from the cloud scaled in x and y only, the others' from the
     uniform scaling (:attr:`fast3d.detection.TTAConfig.horizontal_classes`, not in the paper)"""
+    tta_merge: Literal["nms", "tightest"] = "nms"
+    """how the TTA passes' overlapping boxes are merged: ``nms``, the paper's score-ranked NMS
+    (Sec. 3.1), or ``tightest`` (:attr:`fast3d.detection.TTAConfig.merge`, not in the paper)"""
     tta_cycles: Literal["first", "all"] = "first"
     """where TTA runs: ``first``: on the source model only, as Sec. 3.1 states ("we feed
     Phi_src with three scales") to overcome the source size bias; ``all``: in every cycle. With
@@ -176,6 +179,9 @@ class MethodConfig:
             if v is not None and v < 1:
                 raise ConfigError(f"methods[{self.name!r}].{key} must be >= 1 or null, got {v}")
         check_class_names(self.tta_horizontal_classes, f"methods[{self.name!r}].tta_horizontal_classes")
+        if self.tta_merge not in ("nms", "tightest"):
+            raise ConfigError(f"methods[{self.name!r}].tta_merge must be 'nms' or 'tightest', "
+                              f"got {self.tta_merge!r}")
 
     def loop_config(self, st: SelfTrainingConfig) -> SelfTrainingConfig:
         """The run's self-training settings with this method's own epochs per cycle and cycle

@@ -52,19 +52,22 @@ def _same_method(old: dict, new: dict | None) -> bool:
 #: MethodConfig settings added after run folders were written -> the value the code before them
 #: behaved as (``tta_cycles`` is absent: before it, TTA ran in every cycle, not the default)
 IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True,
-           "tta_horizontal_classes": []}
+           "tta_horizontal_classes": [], "tta_merge": "nms"}
 
 
 def _tta_kind(method: MethodConfig) -> str:
     """Name of a method's source-model detection stage: ``tta``, ``tta_xy`` (every class scaled
-    in x and y only), ``tta_xy_<classes>`` (those classes only) or ``1x`` (no TTA)."""
+    in x and y only), ``tta_xy_<classes>`` (those classes only) or ``1x`` (no TTA); with the
+    ``tightest`` merge, ``_tightest`` appended."""
     if not method.tta:
         return "1x"
     if not method.tta_vertical:
-        return "tta_xy"
-    if method.tta_horizontal_classes:
-        return "tta_xy_" + "_".join(sorted(c.lower() for c in method.tta_horizontal_classes))
-    return "tta"
+        kind = "tta_xy"
+    elif method.tta_horizontal_classes:
+        kind = "tta_xy_" + "_".join(sorted(c.lower() for c in method.tta_horizontal_classes))
+    else:
+        kind = "tta"
+    return kind + ("_tightest" if method.tta_merge == "tightest" else "")
 
 
 def pass_name(scale: float, vertical: bool) -> str:
@@ -78,7 +81,7 @@ def pass_name(scale: float, vertical: bool) -> str:
 
 def _tta_args(method: MethodConfig) -> dict:
     return {"vertical": method.tta_vertical,
-            "horizontal_classes": tuple(method.tta_horizontal_classes)}
+            "horizontal_classes": tuple(method.tta_horizontal_classes), "merge": method.tta_merge}
 
 
 def _adds_methods(old, new) -> bool:
@@ -251,9 +254,9 @@ class Run:
 
     def detect_stage(self, name: str, model: Path, tta: bool, fit_labels: Path | None = None,
                      vertical: bool = True, horizontal_classes: tuple[str, ...] = (),
-                     shared_passes: bool = False) -> Path:
-        """Detections of the target training split (``vertical``, ``horizontal_classes``: those
-        of :class:`TTAConfig`); with ``fit_labels`` (the folder of the pseudo-labels ``model``
+                     merge: str = "nms", shared_passes: bool = False) -> Path:
+        """Detections of the target training split (``vertical``, ``horizontal_classes``,
+        ``merge``: those of :class:`TTAConfig`); with ``fit_labels`` (the folder of the pseudo-labels ``model``
         was re-trained on) the model's calibration is refitted on them first
         (:func:`.steps.self_calibrate`). With ``shared_passes`` (the source model's detections,
         which every method's cycle 1 starts from) each forward pass is a stage of its own,
@@ -263,7 +266,7 @@ class Run:
         from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
         tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical,
-                          horizontal_classes=tuple(horizontal_classes)) if tta
+                          horizontal_classes=tuple(horizontal_classes), merge=merge) if tta
                 else TTAConfig(scales=(1.0,), score_threshold=0.0))
         seqs = self.split("target_train")
         if shared_passes and fit_labels is None:
@@ -300,8 +303,7 @@ class Run:
                 "scale": s, "vertical": v,
                 **S.pass_split(detector(), seqs, d / "detections", s, v, self.progress)})
             dirs.append(self.out / pname / "detections")
-        ids = [q.sequence_id for q in seqs]
-        self.store.run(name, lambda d: {**S.merge_split(dirs, ids, d / "detections", tcfg),
+        self.store.run(name, lambda d: {**S.merge_split(dirs, seqs, d / "detections", tcfg),
                                         "passes": [p.parent.name for p in dirs]})
         return self.out / name / "detections"
 

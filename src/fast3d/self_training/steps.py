@@ -66,18 +66,19 @@ def pass_split(detector, sequences, out_dir: Path, scale: float, vertical: bool,
                         lambda frames: detect_scaled(detector, frames, scale, vertical), progress)
 
 
-def merge_split(pass_dirs: list[Path], sequence_ids: list[str], out_dir: Path, tta) -> dict:
+def merge_split(pass_dirs: list[Path], sequences, out_dir: Path, tta) -> dict:
     """The TTA detections of ``tta`` from its passes' folders (``pass_dirs[k]``: pass ``k`` of
     :func:`fast3d.detection.tta.tta_passes`), every sequence into ``out_dir``: the same boxes as
-    :func:`detect_split` with ``tta``."""
+    :func:`detect_split` with ``tta`` (the ``tightest`` merge reads the sequences' points)."""
     from ..detection.tta import merge_passes
     boxes = 0
-    for sid in sequence_ids:
+    for seq in sequences:
+        sid = seq.sequence_id
         per_pass = [read_box_folder(d, [sid])[0] for d in pass_dirs]
-        merged = merge_passes(per_pass, tta)
+        merged = merge_passes(per_pass, tta, frames_of(seq) if tta.merge == "tightest" else None)
         write_box_folder(out_dir, sid, merged)
         boxes += sum(len(b) for b in merged)
-    return {"sequences": len(sequence_ids), "boxes": int(boxes)}
+    return {"sequences": len(sequences), "boxes": int(boxes)}
 
 
 def self_calibrate(model_dir: Path, raw_dir: Path, label_dir: Path, sequence_ids: list[str],
