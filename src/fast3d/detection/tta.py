@@ -5,7 +5,9 @@ boxes found at scale ``s`` are mapped back by ``1 / s`` (:attr:`TTAConfig.vertic
 only), the three sets are merged by per-class
 rotated BEV NMS and only detections with confidence >= 0.8 are kept, the initial high-confidence
 detections FAST3D propagates with scene flow. Shrinking the cloud lets a detector with a small
-size prior (e.g. KITTI anchors) find larger target objects, and vice versa.
+size prior (e.g. KITTI anchors) find larger target objects, and vice versa. Not in the paper:
+:attr:`TTAConfig.merge` ``tightest`` keeps, of each group of overlapping boxes, the one that
+holds the object's points best (:func:`tightest_in_clusters`) instead of the most confident.
 """
 
 from __future__ import annotations
@@ -82,8 +84,10 @@ class TTAConfig:
     def __post_init__(self) -> None:
         if self.merge not in ("nms", "tightest"):
             raise ConfigError(f"TTA merge must be 'nms' or 'tightest', got {self.merge!r}")
-        if not 0.0 < self.tight_share <= 1.0 or self.tight_floor < 0.0:
-            raise ConfigError("TTA tight_share must lie in (0, 1] and tight_floor be >= 0")
+        if (not 0.0 < self.tight_share <= 1.0 or self.tight_floor < 0.0
+                or not 0.0 <= self.tight_min_score <= 1.0):
+            raise ConfigError("TTA tight_share must lie in (0, 1], tight_floor be >= 0 and "
+                              "tight_min_score lie in [0, 1]")
         if not self.scales or any(s <= 0 for s in self.scales):
             raise ConfigError(f"TTA scales must be positive, got {self.scales}")
         if not 0.0 <= self.nms_iou <= 1.0 or not 0.0 <= self.score_threshold <= 1.0:
