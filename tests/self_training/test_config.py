@@ -22,9 +22,11 @@ def test_presets_and_roundtrip():
     # ablations stop after the cycle they are compared at; FAST3D and the baselines do not
     assert {m.name: m.max_cycles for m in full.methods if m.max_cycles} == {
         m.name: 1 for m in full.methods if m.name.startswith("FAST3D ") and m.tta_vertical
-        and not m.tta_horizontal_classes}
+        and not m.tta_horizontal_classes and m.tta_merge == "nms"}
     # beside the paper's FAST3D, its variant with x-y TTA for pedestrians (not in the paper)
     assert [m.tta_horizontal_classes for m in full.methods[:2]] == [(), ("Pedestrian",)]
+    # and its variant with the tightest TTA merge (not in the paper either)
+    assert [m.tta_merge for m in full.methods[:3]] == ["nms", "nms", "tightest"]
     for cfg in PRESETS.values():
         d = config_to_dict(cfg)
         back = config_from_dict(RunConfig, yaml.safe_load(yaml.safe_dump(d)))

@@ -58,11 +58,13 @@ def test_goal_checks_report_misses_honestly():
     assert not any("horizontal" in l for l in lines)  # no variant row in this run
 
 
-def test_goal_checks_cover_the_pedestrian_tta_row():
-    from fast3d.self_training.config import FAST3D_XY_PEDESTRIANS
+@pytest.mark.parametrize("row", ["FAST3D_XY_PEDESTRIANS", "FAST3D_TIGHTEST"])
+def test_goal_checks_cover_the_variant_rows(row):
+    import fast3d.self_training.config as C
+    name = getattr(C, row).name
     res = _results()
-    res["detectors"]["center"]["methods"][FAST3D_XY_PEDESTRIANS.name] = {"metrics": _m(61.0)}
-    lines = [l for l in goal_checks(res) if FAST3D_XY_PEDESTRIANS.name in l]
+    res["detectors"]["center"]["methods"][name] = {"metrics": _m(61.0)}
+    lines = [l for l in goal_checks(res) if name in l]
     assert len(lines) == 6 + 1  # every closed-gap cell and the naive comparison
     assert "Vehicle AP_3D@0.7: closed gap 102.0 %" in lines[0] and "met" in lines[0]
     assert lines[-1].endswith("beats Naive ST in every class at both IoU sets: **met**")

@@ -22,3 +22,11 @@ def test_notes_name_per_class_horizontal_tta():
     cfg = RunConfig(methods=(FAST3D, MethodConfig("ped xy", tta_horizontal_classes=("Pedestrian",))))
     assert "for some classes" in " ".join(run_notes(cfg, 1.0))
     assert "ped xy (Pedestrian)." in " ".join(run_notes(cfg, 1.0))
+
+
+def test_notes_name_the_tightest_merge():
+    cfg = RunConfig(methods=(FAST3D, MethodConfig("tight", tta_merge="tightest"),
+                             MethodConfig("no tta", tta=False, tta_merge="tightest")))
+    text = " ".join(run_notes(cfg, 1.0))
+    assert "holding the most points" in text and text.count("tight") == 1  # not the no-TTA row
+    assert "holding the most points" not in " ".join(run_notes(RunConfig(), 1.0))

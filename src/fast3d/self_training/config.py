@@ -6,8 +6,9 @@ Frozen dataclasses with a docstring and a unit for every field; presets are Pyth
 - ``quick``: the README's main command. Source only, FAST3D and fully supervised (the rows of
   Table 1) with one detector on a few short simulated sequences; sized for <= 15 min on 2 cores.
 - ``full``: the benchmark. Both built-in detectors, more and longer sequences, every baseline
-  (naive self-training, Kalman tracker, SN), every FAST3D ablation, and FAST3D with x-y TTA for
-  pedestrians (:data:`FAST3D_XY_PEDESTRIANS`, not in the paper) beside the paper's FAST3D.
+  (naive self-training, Kalman tracker, SN), every FAST3D ablation, and two variants beside the
+  paper's FAST3D, not in the paper: FAST3D with x-y TTA for pedestrians
+  (:data:`FAST3D_XY_PEDESTRIANS`) and with the tightest TTA merge (:data:`FAST3D_TIGHTEST`).
 
 :func:`config_to_dict` / :func:`config_from_dict` round-trip a :class:`RunConfig` through YAML
 (``config.yaml`` in the run folder).
@@ -205,6 +206,14 @@ FAST3D = MethodConfig("FAST3D")
 #: 71.3 / 68.8
 FAST3D_XY_PEDESTRIANS = MethodConfig("FAST3D horizontal TTA for pedestrians",
                                      tta_horizontal_classes=("Pedestrian",))
+#: FAST3D with the TTA passes' overlapping boxes merged by the points they hold instead of by
+#: score (not in the paper; :attr:`fast3d.detection.TTAConfig.merge`): each group keeps the
+#: smallest of its boxes holding the most points. A row of the `full` preset beside the paper's
+#: FAST3D. Measured (benchmarks/results/run.md, session 24; one cycle, seed 0, held-out sets 704
+#: / 705, AP_3D, paper's FAST3D -> this row): center head Vehicle @0.7 71.1 / 68.3 -> 72.3 /
+#: 70.5, Pedestrian @0.5 64.1 / 56.1 -> 65.0 / 59.6; anchor head Vehicle @0.7 63.2 / 63.1 ->
+#: 65.1 / 64.2, Pedestrian @0.5 64.4 / 52.7 -> 64.0 / 55.3
+FAST3D_TIGHTEST = MethodConfig("FAST3D tightest TTA merge", tta_merge="tightest")
 BASELINES = (MethodConfig("Naive ST", labels="naive"),
              MethodConfig("Kalman tracker", labels="kalman"))
 #: each ablation trains one cycle and is compared with FAST3D's first cycle: at the embedded
@@ -331,7 +340,8 @@ def _full() -> RunConfig:
     return RunConfig(preset="full", simulation=sim, detector_preset="full", source_epochs=8,
                      fully_supervised_epochs=16,
                      detector_heads=("center", "anchor"), self_training=SelfTrainingConfig(),
-                     methods=(FAST3D, FAST3D_XY_PEDESTRIANS) + BASELINES + ABLATIONS,
+                     methods=(FAST3D, FAST3D_XY_PEDESTRIANS, FAST3D_TIGHTEST) + BASELINES
+                     + ABLATIONS,
                      statistical_normalization=True)
 
 

@@ -37,6 +37,11 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
     if some:
         notes.append("TTA scales the points' x and y only for some classes, the others' "
                      "uniformly (not in the paper): " + ", ".join(some) + ".")
+    tight = [m.name for m in cfg.methods if m.tta and m.tta_merge == "tightest"]
+    if tight:
+        notes.append("TTA merges each group of overlapping boxes into the smallest of those "
+                     "holding the most points, not the most confident (not in the paper): "
+                     + ", ".join(tight) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
