@@ -236,6 +236,11 @@ def test_tightest_merge_groups_classes_and_scores():
     assert tightest_in_clusters(boxes, low, cls[:3], _car_points(), 0.25, 0.9, 0.3, 0.8).tolist() == [2]
     assert tightest_in_clusters(boxes, low * 0.5, cls[:3], _car_points(), 0.25, 0.9, 0.3, 0.8).tolist() == [0]
     assert tightest_in_clusters(np.zeros((0, 7)), np.zeros(0), cls[:0], pts, 0.25, 0.9, 0.3, 0.8).size == 0
+    # a group none of whose boxes holds a point keeps its most confident box, not the smallest
+    assert tightest_in_clusters(boxes, scores, cls[:3], np.zeros((0, 3)), 0.25, 1.0, 0.3, 0.8).tolist() == [0]
+    assert tightest_in_clusters(boxes, [0.9, 0.95, 0.93], cls[:3], [], 0.25, 1.0, 0.3, 0.8).tolist() == [1]
+    with pytest.raises(ValueError, match="3 boxes, 2 scores"):
+        tightest_in_clusters(boxes, scores[:2], cls[:3], pts, 0.25, 1.0, 0.3, 0.8)
 
 
 def test_tightest_merge_needs_points_and_valid_settings():
@@ -250,20 +255,45 @@ def test_tightest_merge_needs_points_and_valid_settings():
         TTAConfig(merge="wbf")
     with pytest.raises(ConfigError, match="tight_share"):
         TTAConfig(merge="tightest", tight_share=0.0)
+    # the score a chosen box needs: the output's threshold, unless set (a later threshold)
+    assert TTAConfig(merge="tightest", score_threshold=0.9).min_score_to_choose == 0.9
+    assert TTAConfig(score_threshold=0.0, tight_min_score=0.8).min_score_to_choose == 0.8
+
+
+class SourceSizedCarDetector:
+    """Reports a source-sized car (4.6 x 2.0 x 1.6 m) at the points' centre, more confident the
+    larger the cloud looks: the 1.2 pass's box (3.83 m once mapped back) wins the NMS."""
+
+    def detect(self, frames):
+        out = []
+        for f in frames:
+            car = f.points[f.points[:, 2] > 0.3 * (f.points[:, 2].max() / 1.6)]
+            cx, cy = car[:, 0].mean(), car[:, 1].mean()
+            ext = float(np.ptp(car[:, 0]))
+            out.append(Boxes(np.array([[cx, cy, 0.8, 4.6, 2.0, 1.6, 0.0]]), np.array(["Vehicle"]),
+                             scores=np.array([min(0.99, 0.85 + 0.02 * ext)])))
+        return out
 
 
 def test_tightest_merge_from_stored_passes_matches_detect_tta(tmp_path):
+    """A run's merge of stored passes (with the frames' points) equals detect_tta, and keeps the
+    right-sized box where the NMS keeps the most confident, too-small one."""
     from fast3d.data.boxes_io import read_sequence_boxes, write_sequence_boxes
     from fast3d.detection import merge_passes, tta_passes
     from fast3d.detection.tta import detect_scaled
-    cfg = TTAConfig(merge="tightest", score_threshold=0.0)
-    frames = [_tall_frame(), _frame()]
+    cfg = TTAConfig(merge="tightest", score_threshold=0.0, tight_min_score=0.8)
+    pts = np.column_stack([_car_points(), np.ones(len(_car_points()))]).astype(np.float32)
+    frames = [Frame(pts, np.eye(4), 0.0, "s", i, point_features=("intensity",)) for i in range(2)]
+    det = SourceSizedCarDetector()
     stored = [read_sequence_boxes(write_sequence_boxes(
-        tmp_path / f"{k}.npz", "s", detect_scaled(TwoClassDetector(), frames, s, v)))[1]
+        tmp_path / f"{k}.npz", "s", detect_scaled(det, frames, s, v)))[1]
         for k, (s, v) in enumerate(tta_passes(cfg))]
-    want = detect_tta(TwoClassDetector(), frames, cfg)
+    want = detect_tta(det, frames, cfg)
     got = merge_passes(stored, cfg, frames)
-    assert [len(w) for w in want] == [len(g) for g in got] and sum(map(len, want)) > 0
+    assert [len(w) for w in want] == [len(g) for g in got] == [1, 1]
     for g, w in zip(got, want):
         np.testing.assert_array_equal(g.boxes, w.boxes)
         np.testing.assert_array_equal(g.scores, w.scores)
+    assert got[0].boxes[0, 3] == pytest.approx(4.6)  # the unscaled pass's box fits the car
+    nms = detect_tta(det, frames, TTAConfig(score_threshold=0.0))
+    assert nms[0].boxes[0, 3] == pytest.approx(4.6 / 1.2)  # NMS: the most confident, too small

@@ -75,9 +75,12 @@ def test_cli_model_tta_settings(tmp_path, capsys, monkeypatch):
     assert main(base + ["--model", str(tmp_path), "--tta-horizontal"]) == 0
     assert main(base + ["--model", str(tmp_path), "--tta-horizontal-classes", "Pedestrian"]) == 0
     assert main(base + ["--model", str(tmp_path), "--tta-merge", "tightest"]) == 0
-    assert [(d.format, d.tta_vertical, d.tta_horizontal_classes, d.tta_merge) for d in seen] == [
-        ("model", True, (), "nms"), ("model", False, (), "nms"),
-        ("model", True, ("Pedestrian",), "nms"), ("model", True, (), "tightest")]
+    assert main(base + ["--model", str(tmp_path), "--tta-merge", "tightest", "--score-threshold", "0.9"]) == 0
+    assert [(d.format, d.tta_vertical, d.tta_horizontal_classes, d.tta_merge, d.tta_min_score)
+            for d in seen] == [
+        ("model", True, (), "nms", 0.8), ("model", False, (), "nms", 0.8),
+        ("model", True, ("Pedestrian",), "nms", 0.8), ("model", True, (), "tightest", 0.8),
+        ("model", True, (), "tightest", 0.9)]  # the merge chooses what the threshold keeps
     assert main(base + ["--detections", str(tmp_path), "--tta-horizontal"]) == 2
     assert "needs --model" in capsys.readouterr().err
     assert main(base + ["--detections", str(tmp_path), "--tta-merge", "tightest"]) == 2

@@ -128,6 +128,8 @@ def test_tta_stage_names():
         "tta_xy_cyclist_pedestrian"
     assert _tta_kind(MethodConfig("e", tta_merge="tightest")) == "tta_tightest"
     assert _tta_kind(MethodConfig("f", tta=False, tta_merge="tightest")) == "1x"
+    from fast3d.self_training.run import _tta_args
+    assert _tta_args(MethodConfig("e", tta_merge="tightest"))["merge"] == "tightest"
     with pytest.raises(ConfigError, match=r"methods\['g'\].tta_merge must be"):
         MethodConfig("g", tta_merge="wbf")
     with pytest.raises(ConfigError, match=r"methods\['d'\].tta_horizontal_classes: unknown classes \['Car'\]"):

@@ -57,10 +57,6 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     scaling = tta_scaling(args, "pseudo-label", "--model", bool(args.model))
-    dets = (DetectionSource(args.model, "model", args.device, tta_vertical=scaling["vertical"],
-                            tta_horizontal_classes=scaling["horizontal_classes"],
-                            tta_merge=scaling["merge"])
-            if args.model else DetectionSource(args.detections, args.detections_format))
     cfg = PseudoLabelConfig()
     if args.config:
         from ..config_io import load_preset_file
@@ -69,6 +65,14 @@ def run(args: argparse.Namespace) -> int:
         cfg = replace(cfg, score_threshold=args.score_threshold)
     if args.fov is not None:
         cfg = replace(cfg, fov_deg=None if args.fov >= 180 else args.fov)
+    # the tightest merge chooses only boxes the pseudo-labels' threshold keeps (with NMS the
+    # field keeps its default, as folders written before it record)
+    tight = scaling["merge"] == "tightest"
+    dets = (DetectionSource(args.model, "model", args.device, tta_vertical=scaling["vertical"],
+                            tta_horizontal_classes=scaling["horizontal_classes"],
+                            tta_merge=scaling["merge"],
+                            tta_min_score=cfg.score_threshold if tight else 0.8)
+            if args.model else DetectionSource(args.detections, args.detections_format))
 
     def progress(summary: dict) -> None:
         b = summary["boxes"]

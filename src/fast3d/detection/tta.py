@@ -59,10 +59,10 @@ class TTAConfig:
     merge: str = "nms"
     """how a class's overlapping boxes from the passes become one: ``nms``, the paper's
     score-ranked NMS (Sec. 3.1), or ``tightest`` (not in the paper): the boxes are grouped by the
-    same NMS, and each group keeps, of its boxes with confidence >= :attr:`tight_min_score`, the
-    smallest that holds at least :attr:`tight_share` of the points the fullest of them holds
-    (:func:`tightest_in_clusters`; the frame's points above each box's lowest
-    :attr:`tight_floor` metres, so ground points do not count). The passes' confidences barely
+    same NMS, and each group keeps, of its boxes with confidence >=
+    :attr:`min_score_to_choose`, the smallest that holds at least :attr:`tight_share` of the
+    points the fullest of them holds (:func:`tightest_in_clusters`; the frame's points above
+    each box's lowest :attr:`tight_floor` metres, so ground points do not count). The passes' confidences barely
     differ, so score-ranked NMS keeps a box of a wrong scale about as often as the right one: a
     too-small box loses the object's points, a too-large one holds no more of them than the
     right one. Measured on the anchor head's passes (`full` data, seed 0, target training
@@ -75,17 +75,24 @@ class TTAConfig:
     split's labels (seed 0; Vehicle precision 69.3 / 72.3 / 72.6 % at 0.9 / 0.98 / 1), so
     weakly supervised, not label-free; the held-out sets judge it"""
     tight_floor: float = 0.3
-    """``tightest``: metres at the bottom of each box whose points are not counted (ground)"""
-    tight_min_score: float = 0.8
-    """``tightest``: the confidence a group's box needs to be chosen: the pseudo-labels'
-    threshold (Sec. 3.1), so a chosen box is not dropped later when the merge keeps all scores;
-    a group without such a box keeps its highest-scored one"""
+    """``tightest``: metres at the bottom of each box whose points are not counted (ground; at
+    most half the box's height)"""
+    tight_min_score: float | None = None
+    """``tightest``: the confidence a group's box needs to be chosen; ``None``:
+    :attr:`score_threshold`. Where the merge keeps every score and a later stage thresholds (the
+    pseudo-labelling's 0.8, Sec. 3.1), set it to that threshold, so that a chosen box is not
+    dropped there. A group without such a box keeps its highest-scored one"""
+
+    @property
+    def min_score_to_choose(self) -> float:
+        """:attr:`tight_min_score`, or :attr:`score_threshold` where it is ``None``."""
+        return self.score_threshold if self.tight_min_score is None else self.tight_min_score
 
     def __post_init__(self) -> None:
         if self.merge not in ("nms", "tightest"):
             raise ConfigError(f"TTA merge must be 'nms' or 'tightest', got {self.merge!r}")
         if (not 0.0 < self.tight_share <= 1.0 or self.tight_floor < 0.0
-                or not 0.0 <= self.tight_min_score <= 1.0):
+                or not 0.0 <= self.min_score_to_choose <= 1.0):
             raise ConfigError("TTA tight_share must lie in (0, 1], tight_floor be >= 0 and "
                               "tight_min_score lie in [0, 1]")
         if not self.scales or any(s <= 0 for s in self.scales):
@@ -111,18 +118,26 @@ def tightest_in_clusters(boxes, scores, classes, points, iou_threshold: float, s
     box and the boxes it suppresses. Of a group's boxes with ``score >= min_score`` (none: its
     highest-scored box), the one kept is the smallest in volume that holds at least ``share`` of
     the points the fullest of them holds, points counted above each box's lowest ``floor``
-    metres. ``points``: ``(P, >=3)`` in the boxes' frame.
+    metres (at most half its height); where none of them holds a point, the highest-scored.
+    The output is ordered by each group's highest score. ``points``: ``(P, >=3)`` in the boxes'
+    frame.
     """
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
     c = np.asarray(classes).reshape(-1)
+    if not b.shape[0] == s.shape[0] == c.shape[0]:
+        raise ValueError(f"tightest_in_clusters: {b.shape[0]} boxes, {s.shape[0]} scores and "
+                         f"{c.shape[0]} classes")
     if b.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
+    if points.size == 0:
+        points = np.zeros((0, 3))
     lifted = b.copy()
     lift = np.minimum(floor, 0.5 * b[:, 5])
     lifted[:, 2] += 0.5 * lift
     lifted[:, 5] -= lift
-    held = count_points_in_boxes(np.asarray(points)[:, :3], lifted)
+    held = count_points_in_boxes(points[:, :3], lifted)
     volume = b[:, 3] * b[:, 4] * b[:, 5]
     out, first = [], []
     for cls in np.unique(c):
@@ -138,8 +153,8 @@ def tightest_in_clusters(boxes, scores, classes, points, iou_threshold: float, s
             free[group] = False
             members = idx[group]
             ok = members[s[members] >= min_score]
-            if len(ok) == 0:
-                pick = idx[k]
+            if len(ok) == 0 or held[ok].max() == 0:
+                pick = idx[k] if len(ok) == 0 else ok[0]  # ok is by descending score
             else:
                 ok = ok[held[ok] >= share * held[ok].max()]
                 pick = ok[np.argmin(volume[ok])]
@@ -161,7 +176,7 @@ def merge_detections(per_scale: list[Boxes], cfg: TTAConfig, points=None) -> Box
         if points is None:
             raise ValueError("TTA merge 'tightest' needs the frame's points")
         keep = tightest_in_clusters(cat.boxes, cat.scores, cat.classes, points, cfg.nms_iou,
-                                    cfg.tight_share, cfg.tight_floor, cfg.tight_min_score)
+                                    cfg.tight_share, cfg.tight_floor, cfg.min_score_to_choose)
     else:
         keep = nms_bev(cat.boxes, cat.scores, cfg.nms_iou, classes=cat.classes)
     return cat.select(keep)

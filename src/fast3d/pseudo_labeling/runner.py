@@ -254,7 +254,7 @@ def _upgrade(old: dict) -> dict:
     det = old.get("detections")
     if isinstance(det, dict):
         det = {"tta_vertical": True, "tta_horizontal_classes": [], "tta_merge": "nms",
-               "identity": None, **det}
+               "tta_min_score": 0.8, "identity": None, **det}
         det.pop("device", None)
         if isinstance(det.get("path"), str):
             det["path"] = str(Path(det["path"]).resolve())

@@ -43,6 +43,9 @@ class DetectionSource:
     """``model``: classes whose TTA boxes come from the cloud scaled in x and y only"""
     tta_merge: str = "nms"
     """``model``: how the scales' boxes merge (:attr:`fast3d.detection.TTAConfig.merge`)"""
+    tta_min_score: float = 0.8
+    """``model``, ``tightest`` merge: the confidence a box needs to be chosen, the
+    pseudo-labels' threshold (:attr:`fast3d.detection.TTAConfig.tight_min_score`)"""
 
     def __post_init__(self) -> None:
         if self.format not in DETECTION_FORMATS:
@@ -51,6 +54,8 @@ class DetectionSource:
                                        or self.tta_merge != "nms"):
             raise ConfigError("TTA settings apply to detections of a model only")
         check_class_names(self.tta_horizontal_classes, "TTA horizontal classes")
+        if self.tta_merge not in ("nms", "tightest"):
+            raise ConfigError(f"TTA merge must be 'nms' or 'tightest', got {self.tta_merge!r}")
         if not Path(self.path).exists():
             raise DataError(self.path, "detections folder / model run does not exist")
 
@@ -97,7 +102,8 @@ class DetectionSource:
             det = _DETECTORS[self.path] = load_detector(self.path, device=self.device)
         return detect_tta(det, frames, TTAConfig(score_threshold=0.0, vertical=self.tta_vertical,
                                                  horizontal_classes=tuple(self.tta_horizontal_classes),
-                                                 merge=self.tta_merge))
+                                                 merge=self.tta_merge,
+                                                 tight_min_score=self.tta_min_score))
 
 
 _DETECTORS: dict = {}  # one loaded detector per worker process

@@ -9,7 +9,8 @@ Stages (each ``<out>/<stage>/`` with a ``done.json`` marker, see :mod:`.stages`)
     <head>/so/calibrate               its score calibration, fitted on the labelled source val split
     <head>/so/detect_tta|detect_1x    its detections on target train (shared by cycle 1;
                                       detect_tta_xy[_<classes>]: TTA without vertical
-                                      scaling, for every class or those named), merged from
+                                      scaling, for every class or those named; a _tightest
+                                      suffix: the tightest merge), merged from
     <head>/so/passes/1, <s>_<xyz|xy>  its forward passes at each test-time scale (all scores;
                                       each run once for every variant that uses it)
     <head>/<method>/cycle<k>/labels   pseudo-labels at every stage (+ quality vs GT, report only)
@@ -266,7 +267,8 @@ class Run:
         from ..detection import TTAConfig
         # keep every score: the pseudo-labelling thresholds at 0.8 itself (Sec. 3.1)
         tcfg = (TTAConfig(score_threshold=0.0, vertical=vertical,
-                          horizontal_classes=tuple(horizontal_classes), merge=merge) if tta
+                          horizontal_classes=tuple(horizontal_classes), merge=merge,
+                          tight_min_score=self.cfg.pseudo_labeling.score_threshold) if tta
                 else TTAConfig(scales=(1.0,), score_threshold=0.0))
         seqs = self.split("target_train")
         if shared_passes and fit_labels is None:

@@ -40,7 +40,8 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
     tight = [m.name for m in cfg.methods if m.tta and m.tta_merge == "tightest"]
     if tight:
         notes.append("TTA merges each group of overlapping boxes into the smallest of those "
-                     "holding the most points, not the most confident (not in the paper): "
+                     "above the pseudo-label threshold holding the most points, not the most "
+                     "confident (not in the paper): "
                      + ", ".join(tight) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
