@@ -58,6 +58,9 @@ def test_cli_config_file(tmp_path, capsys, monkeypatch):
     assert seen["cfg"].refinement.min_track_frames == 5  # untouched fields keep the paper's values
     assert main(args + ["--score-threshold", "0.9", "--fov", "180"]) == 0
     assert seen["cfg"].score_threshold == 0.9 and seen["cfg"].fov_deg is None
+    assert seen["cfg"].refinement.smooth_window == 0.0
+    assert main(args + ["--smooth-window", "0.5"]) == 0
+    assert seen["cfg"].refinement.smooth_window == 0.5 and seen["cfg"].refinement.size_top_k == 6
     cfg_file.write_text("refinement: {size_top_kk: 6}\n")
     assert main(args) == 2
     assert "size_top_kk" in capsys.readouterr().err

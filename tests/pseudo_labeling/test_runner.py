@@ -1,6 +1,7 @@
 """Dataset-level pseudo-labelling: files per stage, resume, parallel workers, report, CLI."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -55,11 +56,20 @@ def test_files_resume_and_report(toy, tmp_path):
     with pytest.raises(ConfigError, match=r"other settings \(detections\)"):
         pseudo_label_dataset(ds, det_dir, "gt", out)
     (det_dir / "detect.json").unlink()
-    # a folder written by older code (the source's device, no TTA fields) still resumes
+    # a folder written by older code (the source's device, no TTA fields, no smoothing
+    # settings) still resumes
+    ref = {k: v for k, v in rec["config"]["refinement"].items()
+           if k not in ("smooth_window", "smooth_min_detections")}
     old = dict(rec, detections={"path": rec["detections"]["path"], "format": "fast3d",
-                                "device": "cpu"})
+                                "device": "cpu"}, config=dict(rec["config"], refinement=ref))
     (out / "config.json").write_text(json.dumps(old))
     assert pseudo_label_dataset(ds, det_dir, "gt", out) == []
+    # ... but not with the smoothing on: those labels would differ
+    pl = PseudoLabelConfig()
+    (out / "config.json").write_text(json.dumps(old))
+    with pytest.raises(ConfigError, match=r"other settings \(config\)"):
+        pseudo_label_dataset(ds, det_dir, "gt", out,
+                             replace(pl, refinement=replace(pl.refinement, smooth_window=0.5)))
     labels, gt, ids = read_stage_labels(out)
     assert ids == ["toy0", "toy1", "toy2"] and len(gt) == 45 and len(labels["raw"]) == 45
     rep = write_quality_report(out)

@@ -27,6 +27,10 @@ def test_presets_and_roundtrip():
     assert [m.tta_horizontal_classes for m in full.methods[:2]] == [(), ("Pedestrian",)]
     # and its variant with the tightest TTA merge (not in the paper either)
     assert [m.tta_merge for m in full.methods[:3]] == ["nms", "nms", "tightest"]
+    # and that merge with smoothed tracks (not in the paper); every other row keeps the run's
+    assert [(m.name, m.tta_merge) for m in full.methods if m.smooth_window is not None] == [
+        ("FAST3D tightest merge, smoothed tracks", "tightest")]
+    assert full.pseudo_labeling.refinement.smooth_window == 0.0  # off: the paper's refinement
     for cfg in PRESETS.values():
         d = config_to_dict(cfg)
         back = config_from_dict(RunConfig, yaml.safe_load(yaml.safe_dump(d)))
@@ -48,6 +52,20 @@ def test_bad_configs():
         SelfTrainingConfig(label_stage="raw")
     with pytest.raises(ConfigError, match="head"):
         RunConfig(detector_heads=("pointrcnn",))
+    with pytest.raises(ConfigError, match="smooth_window"):
+        MethodConfig("s", smooth_window=-0.5)
+
+
+def test_a_methods_smoothing_window_replaces_the_runs():
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+    pl = PseudoLabelConfig()
+    assert MethodConfig("a").pseudo_label_config(pl) is pl  # None keeps the run's
+    got = MethodConfig("b", smooth_window=0.5).pseudo_label_config(pl)
+    assert got.refinement.smooth_window == 0.5 and got.refinement.size_top_k == pl.refinement.size_top_k
+    run_on = replace(pl, refinement=replace(pl.refinement, smooth_window=0.3))
+    assert MethodConfig("c", smooth_window=0.0).pseudo_label_config(run_on).refinement.smooth_window == 0.0
 
 
 def test_partial_yaml_overrides_the_named_preset(tmp_path):

@@ -108,3 +108,26 @@ def test_a_bool_setting_added_since_matches_its_default():
     # before tta_cycles existed TTA ran in every cycle, which is not its default: refused
     older = [{k: v for k, v in old[0].items() if k != "tta_cycles"}]
     assert not EXTENDS["methods"](older, new)
+
+
+def test_pseudo_label_settings_added_since_match_what_the_older_code_did():
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+    from fast3d.self_training.config import config_to_dict
+    from fast3d.self_training.run import EXTENDS
+    new = config_to_dict(PseudoLabelConfig())
+    old = {**new, "refinement": {k: v for k, v in new["refinement"].items()
+                                 if k not in ("smooth_window", "smooth_min_detections")}}
+    assert EXTENDS["pseudo_labeling"](old, new)  # written before smoothing existed: it was off
+    pl = PseudoLabelConfig()
+    on = config_to_dict(replace(pl, refinement=replace(pl.refinement, smooth_window=0.5)))
+    assert not EXTENDS["pseudo_labeling"](old, on)  # a real change: the labels would differ
+    assert not EXTENDS["pseudo_labeling"](new, {**new, "score_threshold": 0.7})
+    assert not EXTENDS["pseudo_labeling"]({**old, "refinement": None}, new)
+    # and the method setting added since
+    from fast3d.self_training.config import FAST3D
+    m = config_to_dict(FAST3D)
+    assert EXTENDS["methods"]([{k: v for k, v in m.items() if k != "smooth_window"}], [m])
+    assert not EXTENDS["methods"]([{k: v for k, v in m.items() if k != "smooth_window"}],
+                                  [dict(m, smooth_window=0.5)])

@@ -44,6 +44,22 @@ def test_ablations_drop_their_step(scene):
     assert _n(none["completed"]) == _n(full["corrected"])
 
 
+def test_a_methods_smoothing_window_reaches_the_refinement(scene):
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig, generate_tracks, stages_to_sensor
+    frames, dets, flows = scene
+    got = pseudo_labels(frames, dets, flows, MethodConfig("s", smooth_window=0.5))
+    plain = pseudo_labels(frames, dets, flows, FAST3D)
+    pl = MethodConfig("s", smooth_window=0.5).pseudo_label_config(PseudoLabelConfig())
+    want = stages_to_sensor(frames, generate_tracks(frames, dets, flows, pl)[1])
+    for a, b in zip(got["filtered"], want["filtered"]):
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+    moved = [np.abs(a.boxes[:, :2] - b.boxes[:, :2]).max() for a, b in
+             zip(got["filtered"], plain["filtered"]) if len(a) and len(a) == len(b)]
+    assert moved and max(moved) > 0  # the window changed some centres; "tracked" did not
+    for a, b in zip(got["tracked"], plain["tracked"]):
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+
+
 def test_artifact_roundtrip(tmp_path, scene):
     frames, dets, flows = scene
     write_box_folder(tmp_path / "d", "toy/1", dets[:4])

@@ -30,3 +30,19 @@ def test_notes_name_the_tightest_merge():
     text = " ".join(run_notes(cfg, 1.0))
     assert "holding the most points" in text and text.count("tight") == 1  # not the no-TTA row
     assert "holding the most points" not in " ".join(run_notes(RunConfig(), 1.0))
+
+
+def test_notes_name_smoothed_tracks():
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+    cfg = RunConfig(methods=(FAST3D, MethodConfig("smooth", smooth_window=0.5),
+                             MethodConfig("naive", labels="naive", smooth_window=0.5)))
+    text = " ".join(run_notes(cfg, 1.0))
+    assert "time window" in text and "smooth (+-0.5 s)." in text  # naive has no tracks
+    assert "time window" not in " ".join(run_notes(RunConfig(), 1.0))
+    pl = PseudoLabelConfig()
+    run_wide = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, smooth_window=0.3)),
+                         methods=(FAST3D, MethodConfig("off", smooth_window=0.0)))
+    text = " ".join(run_notes(run_wide, 1.0))
+    assert "FAST3D (+-0.3 s)." in text and "off" not in text.split("time window")[1]

@@ -40,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fov", type=float, default=None,
                         help="half-angle field of view in degrees (Sec. 4.1, default 60; 180 = all; "
                              "overrides --config)")
+    parser.add_argument("--smooth-window", type=float, default=None,
+                        help="seconds: each box's centre from a line fitted to its track's "
+                             "detections within +- this window (not in the paper; default 0, "
+                             "off; the `full` preset's smoothed row uses 0.5; overrides --config)")
     parser.add_argument("--export", nargs="*", default=[], choices=("kitti-tracking", "pcdet"),
                         help="also write KITTI tracking label files and/or the ST3D pickle")
     parser.add_argument("--no-report", action="store_true", help="skip the quality report")
@@ -65,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = replace(cfg, score_threshold=args.score_threshold)
     if args.fov is not None:
         cfg = replace(cfg, fov_deg=None if args.fov >= 180 else args.fov)
+    if args.smooth_window is not None:
+        cfg = replace(cfg, refinement=replace(cfg.refinement, smooth_window=args.smooth_window))
     # the tightest merge chooses only boxes the pseudo-labels' threshold keeps (with NMS the
     # field keeps its default, as folders written before it record)
     tight = scaling["merge"] == "tightest"

@@ -20,6 +20,7 @@ stage           content (per frame, sensor frame)
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 
@@ -34,6 +35,28 @@ from ..tracking.motion import in_fov
 ALL_STAGES: tuple[str, ...] = ("raw", "thresholded") + STAGES
 #: the stage used as the final pseudo-labels
 FINAL_STAGE = "completed"
+
+
+#: settings added to :class:`PseudoLabelConfig` after configs were saved (key path) -> the value the
+#: code before them behaved as: a saved config lacking them still resumes (:func:`with_implied`)
+IMPLIED: dict[tuple[str, ...], object] = {("refinement", "smooth_window"): 0.0,
+                                          ("refinement", "smooth_min_detections"): 3}
+
+
+def with_implied(saved: dict) -> dict | None:
+    """A saved :class:`PseudoLabelConfig` (as a dict) with the settings added since filled in
+    (:data:`IMPLIED`); ``None`` where its layout is not a config's."""
+    if not isinstance(saved, dict):
+        return None
+    out = copy.deepcopy(saved)
+    for path, value in IMPLIED.items():
+        d = out
+        for key in path[:-1]:
+            d = d.get(key)
+            if not isinstance(d, dict):
+                return None
+        d.setdefault(path[-1], value)
+    return out
 
 
 @dataclass(frozen=True)

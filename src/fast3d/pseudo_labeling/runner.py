@@ -34,7 +34,8 @@ from ..data.api import Dataset, open_dataset
 from ..data.boxes_io import read_sequence_boxes, write_sequence_boxes
 from ..errors import ConfigError, DataError
 from ..records import Boxes
-from .pipeline import ALL_STAGES, FINAL_STAGE, PseudoLabelConfig, generate_tracks, stages_to_sensor
+from .pipeline import (ALL_STAGES, FINAL_STAGE, PseudoLabelConfig, generate_tracks, stages_to_sensor,
+                       with_implied)
 from .sources import DetectionSource, load_flows
 
 RUN_SCHEMA = "fast3d.pseudo_label_run"
@@ -249,7 +250,8 @@ def _source_identity(detections: DetectionSource) -> dict:
 
 def _upgrade(old: dict) -> dict:
     """A ``config.json`` of older code in today's layout: the detection source without its
-    device and with the TTA fields' defaults and no identity, the dataset path resolved."""
+    device and with the TTA fields' defaults and no identity, the dataset path resolved, the
+    pipeline settings added since at what the older code did."""
     old = dict(old)
     det = old.get("detections")
     if isinstance(det, dict):
@@ -261,6 +263,8 @@ def _upgrade(old: dict) -> dict:
         old["detections"] = det
     if isinstance(old.get("dataset"), str) and ":" not in old["dataset"]:
         old["dataset"] = str(Path(old["dataset"]).resolve())
+    if isinstance(old.get("config"), dict):
+        old["config"] = with_implied(old["config"]) or old["config"]
     return old
 
 

@@ -26,6 +26,21 @@ class RefinementConfig:
     min_detection_points: int = 15
     """Tracks whose detections never exceed this many points are removed (Sec. 3.3)."""
 
+    # ---- smoothing (not in the paper; :mod:`fast3d.refinement.smoothing`)
+    smooth_window: float = 0.0
+    """Seconds; each box's centre (x, y) becomes the value at its time of a line fitted to its
+    track's detection centres within +- this window, before the tracks are filtered (``0``:
+    off, the paper's refinement). The tracker's confidence-weighted state lags where a track's
+    mean flow falls short of the object's motion (session 14, benchmarks/results/pseudo_labels.md);
+    the fit to the detections does not. Measured (session 25, benchmarks/results/run.md: the
+    ``full`` preset's anchor-head tightest-merge detections, ICP flow, 12 x 40 frames, strict
+    IoU): final Vehicle labels P / R 77.1 / 69.6 -> 79.4 / 71.8 (0.2 s), 79.6 / 71.7 (0.5 s),
+    79.8 / 71.9 (0.8 s), 78.4 / 70.6 % (2 s); Pedestrian 72.2 / 57.4 -> 73.5 / 58.5 % (0.5 s).
+    The ``full`` preset's row ``FAST3D smoothed tracks`` sets 0.5 s."""
+    smooth_min_detections: int = 3
+    """A box moves only where its window holds at least this many of its track's detections
+    (>= 2, a line; not in the paper)."""
+
     # ---- correction
     size_top_k: int = 3
     """The track's size is the mean size of its this many detections with the most points (3,
@@ -242,6 +257,8 @@ class RefinementConfig:
         checks = [("min_hit_ratio", 0 <= self.min_hit_ratio <= 1),
                   ("min_track_frames", self.min_track_frames >= 1),
                   ("min_detection_points", self.min_detection_points >= 0),
+                  ("smooth_window", self.smooth_window >= 0),
+                  ("smooth_min_detections", self.smooth_min_detections >= 2),
                   ("size_top_k", self.size_top_k >= 1),
                   ("static_speed", self.static_speed > 0),
                   ("static_max_spread", self.static_max_spread > 0),

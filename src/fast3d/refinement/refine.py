@@ -4,7 +4,9 @@
 
 ==============  ===========================================================================
 ``tracked``     the flow-aware tracker's output (Sec. 3.2)
-``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points
+``filtered``    hit ratio >= 0.3, >= 5 frames, some detection with > 15 points (with
+                ``smooth_window``, the centres first fitted to the tracks' detections; not in
+                the paper)
 ``corrected``   top-3 mean size everywhere; mean position and heading for static vehicles;
                 empty tails after the last detection trimmed, heights and
                 centre heights measured from the points (not in the paper)
@@ -32,6 +34,7 @@ from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
 from .height import height_from_points
+from .smoothing import smooth_centres
 from .recovery import (drop_duplicate_rows, drop_rows_inside_larger, recover_tracks,
                        trim_recovered_tails)
 
@@ -54,7 +57,8 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     if tracks.num_frames != len(frames):
         raise Fast3DError(f"tracks cover {tracks.num_frames} frames, the sequence has {len(frames)}")
     times = frame_times(frames, cfg.motion.default_dt)
-    filtered, removed = filter_tracks(tracks, cfg)
+    smoothed = smooth_centres(tracks, times, cfg.smooth_window, cfg.smooth_min_detections)
+    filtered, removed = filter_tracks(smoothed, cfg)
     corrected, _ = correct_tracks(filtered, times, cfg)
     rec, _, _ = recover_tracks(removed, frames, flows, cfg)
     rec = trim_recovered_tails(rec, times, cfg)

@@ -53,7 +53,7 @@ def _same_method(old: dict, new: dict | None) -> bool:
 #: MethodConfig settings added after run folders were written -> the value the code before them
 #: behaved as (``tta_cycles`` is absent: before it, TTA ran in every cycle, not the default)
 IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True,
-           "tta_horizontal_classes": [], "tta_merge": "nms"}
+           "tta_horizontal_classes": [], "tta_merge": "nms", "smooth_window": None}
 
 
 def _tta_kind(method: MethodConfig) -> str:
@@ -92,10 +92,20 @@ def _adds_methods(old, new) -> bool:
     return all(_same_method(m, by_name.get(m.get("name"))) for m in old or [])
 
 
+def _same_pseudo_labeling(old, new) -> bool:
+    """``pseudo_labeling`` of a finished run is unchanged: equal to the new one once the settings
+    added since are filled in with what the older code did
+    (:data:`fast3d.pseudo_labeling.pipeline.IMPLIED`)."""
+    from ..pseudo_labeling.pipeline import with_implied
+    filled = with_implied(old)
+    return filled is not None and filled == new
+
+
 #: run-config keys whose change leaves every finished stage valid (it adds stages, or rows of the
 #: report), so a finished run folder can be extended, e.g. by the baselines and ablations added to
 #: a run that has FAST3D: key -> (old, new) -> ok
 EXTENDS = {"methods": _adds_methods,
+           "pseudo_labeling": _same_pseudo_labeling,
            "statistical_normalization": lambda old, new: True,
            "statistical_normalization_model": lambda old, new: old is None,  # import_stage checks
            "fully_supervised": lambda old, new: True,

@@ -176,13 +176,14 @@ def pseudo_labels(frames: list[Frame], detections: list[Boxes], flows: list[Flow
 
     ``fast3d``: flow-aware tracker + refinement (:func:`fast3d.pseudo_labeling.generate_tracks`);
     ``kalman``: the Kalman tracker's tracks through the same refinement; ``naive``: thresholded
-    detections only. Ablations drop recovery / backward completion.
+    detections only. Ablations drop recovery / backward completion; the method's own
+    smoothing window (:attr:`MethodConfig.smooth_window`) replaces the run's.
     """
     from ..pseudo_labeling.pipeline import PseudoLabelConfig
     from ..pseudo_labeling.pipeline import (generate_tracks, stages_to_sensor,
                                             threshold_detections, to_world)
     from ..refinement import refine
-    pl_cfg = pl_cfg or PseudoLabelConfig()
+    pl_cfg = method.pseudo_label_config(pl_cfg or PseudoLabelConfig())
     tr_cfg, ref_cfg = pl_cfg.resolved()
     if method.labels == "naive":
         thr = threshold_detections(frames, detections, pl_cfg)
