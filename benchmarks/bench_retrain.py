@@ -20,7 +20,8 @@ training frames, once per ``--labels`` entry:
   others as they are: what that component's errors cost the re-trained model;
 
 at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
-``--epochs``, with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
+``--epochs`` (with ``--refit-anchors``, the anchor head's anchor sizes refitted to the labels'
+class means), with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
 scores every model on the held-out target sets ``--heldout`` with ``bench_heldout.py``'s protocol
 (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already trained into ``--out`` is reused
 only when its saved config has the same learning rate, epochs and seed and it was fine-tuned
@@ -172,6 +173,10 @@ def main() -> None:
     ap.add_argument("--heldout", type=Path, nargs="+", required=True)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--refit-anchors", action="store_true",
+                    help="anchor head: re-train with its anchor sizes refitted to the labels' "
+                         "class means (steps.retrain_config(refit_anchors=True); models named "
+                         "...-anchors)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from fast3d.detection.checkpoint import load_checkpoint
@@ -187,13 +192,14 @@ def main() -> None:
         data = None
         stage = label_stage(args.run, args.head, labels, args.stage)
         for lr in args.lr:
-            name = f"{labels}-lr{lr:g}-e{args.epochs}"
+            name = f"{labels}-lr{lr:g}-e{args.epochs}" + ("-anchors" if args.refit_anchors else "")
             out = args.out / name
             if not reusable(out, lr, args.epochs, seed, so_digest):
                 data = data or training_samples(args.run, args.head, labels, stage)
                 print(f"training {name}: {len(data)} frames, {sum(len(b) for _, b in data)} boxes",
                       flush=True)
-                cfg = S.retrain_config(so, args.epochs, lr, seed, refit_size_prior=refit)
+                cfg = S.retrain_config(so, args.epochs, lr, seed, refit_size_prior=refit,
+                                       refit_anchors=args.refit_anchors)
                 S.train(iter(data), cfg, out, "cpu", init_from=so, progress=False)
             models[name] = out
     names = [cell_name(*c) for c in CELLS]

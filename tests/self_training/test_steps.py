@@ -112,6 +112,12 @@ def test_retrain_config_keeps_the_detector_or_clears_only_its_size_prior(tmp_pat
     # the anchor head keeps its anchors (its offsets are in units of them)
     save_config(replace(src, detector=replace(src.detector, head="anchor")), tmp_path / "config.yaml")
     assert retrain_config(tmp_path, 4, 3e-4, 7, refit_size_prior=True).detector.anchor_sizes == sizes
+    # ... unless its anchors are refitted too; the center head ignores that switch
+    anchors = retrain_config(tmp_path, 4, 3e-4, 7, refit_anchors=True).detector
+    assert anchors.anchor_sizes is None and anchors.anchor_z == (-1.0, -0.7, -0.9)
+    save_config(src, tmp_path / "config.yaml")
+    assert retrain_config(tmp_path, 4, 3e-4, 7, refit_anchors=True).detector == src.detector
+    save_config(replace(src, detector=replace(src.detector, head="anchor")), tmp_path / "config.yaml")
     # a source model whose second stage was added with a frozen first stage re-trains whole
     save_config(replace(src, frozen=("encoder", "backbone", "head"), refiner_epochs=6),
                 tmp_path / "config.yaml")

@@ -219,7 +219,7 @@ def train(samples: Iterator[tuple[Frame, Boxes]], cfg, out_dir: Path,
 
 
 def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
-                   refit_size_prior: bool = False):
+                   refit_size_prior: bool = False, refit_anchors: bool = False):
     """The source model's resolved config with the self-training schedule (Sec. 4.1): the
     detector itself is left exactly as it was; with ``refit_size_prior`` the center head's
     per-class size prior is cleared, so that the training resolves it from the pseudo-labels' class means
@@ -227,10 +227,15 @@ def retrain_config(model_dir: Path, epochs: int, lr: float, seed: int,
     detector re-trains (Sec. 3.4), also where the source model's second stage was added with
     a frozen first stage (``TrainConfig.frozen``), for the paper's ``epochs`` alone: the
     source training's extra epochs of the second stage alone (``refiner_epochs``) are for a
-    second stage that starts from nothing, and a cycle starts from a trained one."""
+    second stage that starts from nothing, and a cycle starts from a trained one. With
+    ``refit_anchors`` the anchor head's anchor sizes are cleared the same way (not in the
+    paper): they become the pseudo-labels' class means, which also rescales the sizes and
+    centre offsets its weights decode."""
     from ..detection.checkpoint import read_run_config
     cfg = replace(read_run_config(model_dir), epochs=epochs, lr=lr, seed=seed, frozen=(),
                   refiner_epochs=0)
+    if refit_anchors and cfg.detector.head == "anchor":
+        cfg = replace(cfg, detector=replace(cfg.detector, anchor_sizes=None))
     if refit_size_prior and cfg.detector.head == "center":
         # (the anchor head's centre and height offsets are in units of its anchor sizes, so a
         # refit would move the boxes its weights decode; not measured, left as it was)
