@@ -21,11 +21,12 @@ training frames, once per ``--labels`` entry:
 
 at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
 ``--epochs`` (with ``--refit-anchors``, the anchor head's anchor sizes refitted to the labels'
-class means), with the run's cycle-1 seed (its ``seed`` + 1) and its ``refit_size_prior``, then
-scores every model on the held-out target sets ``--heldout`` with ``bench_heldout.py``'s protocol
-(no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already trained into ``--out`` is reused
-only when its saved config has the same learning rate, epochs and seed and it was fine-tuned
-from this run's source model (else the script stops). ``--json`` writes every figure.
+class means), with the run's cycle-1 seed (its ``seed`` + 1, or ``--seed``) and its
+``refit_size_prior``, then scores every model on the held-out target sets ``--heldout`` with
+``bench_heldout.py``'s protocol (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already
+trained into ``--out`` is reused only when its saved config has the same learning rate, epochs
+and seed and it was fine-tuned from this run's source model (else the script stops). ``--json``
+writes every figure.
 
 Target labels are used here to *measure* (the ``gt`` rows); the pipeline never reads them.
 
@@ -177,6 +178,9 @@ def main() -> None:
                     help="anchor head: re-train with its anchor sizes refitted to the labels' "
                          "class means (steps.retrain_config(refit_anchors=True); models named "
                          "...-anchors)")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="training seed (default: the run's cycle-1 seed, its seed + 1; another "
+                         "one measures the training's own spread; models named ...-s<seed>)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from fast3d.detection.checkpoint import load_checkpoint
@@ -184,7 +188,7 @@ def main() -> None:
     so = args.run / args.head / "so" / "train" / "model"
     fs = args.run / args.head / "fs" / "train" / "model"
     run_cfg = yaml.safe_load((args.run / "config.yaml").read_text())
-    seed = int(run_cfg.get("seed", 0)) + 1
+    seed = int(run_cfg.get("seed", 0)) + 1 if args.seed is None else args.seed
     refit = bool(run_cfg.get("self_training", {}).get("refit_size_prior", True))
     so_digest = weights_digest(load_checkpoint(so)["model"])
     models = {"SO": so, **({"FS": fs} if (fs / "checkpoint.pt").is_file() else {})}
@@ -192,7 +196,8 @@ def main() -> None:
         data = None
         stage = label_stage(args.run, args.head, labels, args.stage)
         for lr in args.lr:
-            name = f"{labels}-lr{lr:g}-e{args.epochs}" + ("-anchors" if args.refit_anchors else "")
+            name = (f"{labels}-lr{lr:g}-e{args.epochs}" + ("-anchors" if args.refit_anchors else "")
+                    + (f"-s{seed}" if args.seed is not None else ""))
             out = args.out / name
             if not reusable(out, lr, args.epochs, seed, so_digest):
                 data = data or training_samples(args.run, args.head, labels, stage)

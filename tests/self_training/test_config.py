@@ -27,10 +27,9 @@ def test_presets_and_roundtrip():
     assert [m.tta_horizontal_classes for m in full.methods[:2]] == [(), ("Pedestrian",)]
     # and its variant with the tightest TTA merge (not in the paper either)
     assert [m.tta_merge for m in full.methods[:3]] == ["nms", "nms", "tightest"]
-    # and that merge with smoothed tracks (not in the paper); every other row keeps the run's
-    assert [(m.name, m.tta_merge) for m in full.methods if m.smooth_window is not None] == [
-        ("FAST3D tightest merge, smoothed tracks", "tightest")]
-    assert full.pseudo_labeling.refinement.smooth_window == 0.0  # off: the paper's refinement
+    # track smoothing (not in the paper) is off in every row: its labels gain, its models do not
+    assert all(m.smooth_window is None for m in full.methods)
+    assert full.pseudo_labeling.refinement.smooth_window == 0.0
     for cfg in PRESETS.values():
         d = config_to_dict(cfg)
         back = config_from_dict(RunConfig, yaml.safe_load(yaml.safe_dump(d)))

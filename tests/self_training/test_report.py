@@ -58,7 +58,7 @@ def test_goal_checks_report_misses_honestly():
     assert not any("horizontal" in l for l in lines)  # no variant row in this run
 
 
-@pytest.mark.parametrize("row", ["FAST3D_XY_PEDESTRIANS", "FAST3D_TIGHTEST", "FAST3D_SMOOTHED"])
+@pytest.mark.parametrize("row", ["FAST3D_XY_PEDESTRIANS", "FAST3D_TIGHTEST"])
 def test_goal_checks_cover_the_variant_rows(row):
     import fast3d.self_training.config as C
     name = getattr(C, row).name

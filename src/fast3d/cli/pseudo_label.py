@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smooth-window", type=float, default=None,
                         help="seconds: each box's centre from a line fitted to its track's "
                              "detections within +- this window (not in the paper; default 0, "
-                             "off; the `full` preset's smoothed row uses 0.5; overrides --config)")
+                             "off; 0.5 was measured; overrides --config)")
     parser.add_argument("--export", nargs="*", default=[], choices=("kitti-tracking", "pcdet"),
                         help="also write KITTI tracking label files and/or the ST3D pickle")
     parser.add_argument("--no-report", action="store_true", help="skip the quality report")

@@ -32,11 +32,15 @@ class RefinementConfig:
     track's detection centres within +- this window, before the tracks are filtered (``0``:
     off, the paper's refinement). The tracker's confidence-weighted state lags where a track's
     mean flow falls short of the object's motion (session 14, benchmarks/results/pseudo_labels.md);
-    the fit to the detections does not. Measured (session 25, benchmarks/results/run.md: the
-    ``full`` preset's anchor-head tightest-merge detections, ICP flow, 12 x 40 frames, strict
-    IoU): final Vehicle labels P / R 77.1 / 69.6 -> 79.4 / 71.8 (0.2 s), 79.6 / 71.7 (0.5 s),
-    79.8 / 71.9 (0.8 s), 78.4 / 70.6 % (2 s); Pedestrian 72.2 / 57.4 -> 73.5 / 58.5 % (0.5 s).
-    The ``full`` preset's row ``FAST3D smoothed tracks`` sets 0.5 s."""
+    the fit to the detections does not. Measured (session 25, benchmarks/results/run.md,
+    ``benchmarks/bench_smoothing.py``: the ``full`` preset's tightest-merge detections, ICP flow,
+    12 x 40 target frames, strict IoU), final labels P / R:
+    anchor head Vehicle 77.1 / 69.6 -> 79.4 / 71.8 (0.2 s), 79.6 / 71.7 (0.5 s), 79.8 / 71.9
+    (0.8 s), 78.4 / 70.6 % (2 s), Pedestrian 72.2 / 57.4 -> 73.5 / 58.5 % (0.5 s), moving
+    vehicles' share at IoU 0.7 71.1 -> 78.4 %; center head Vehicle 89.6 / 75.6 -> 93.3 / 78.6 %
+    (moving 81.1 -> 91.5 %). The models re-trained on them (one cycle, held-out sets 704 / 705)
+    did not gain: Vehicle AP_3D@0.7 anchor 65.1 / 64.2 -> 63.7 / 63.9, center 72.3 / 70.5 ->
+    72.0 / 68.9, within one training's spread, so the default stays off."""
     smooth_min_detections: int = 3
     """A box moves only where its window holds at least this many of its track's detections
     (>= 2, a line; not in the paper)."""

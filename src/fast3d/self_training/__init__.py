@@ -7,14 +7,12 @@
 - :mod:`.run`: orchestration of the main job over the other packages.
 """
 
-from .config import (ABLATIONS, BASELINES, FAST3D, FAST3D_SMOOTHED, FAST3D_TIGHTEST,
-                     FAST3D_XY_PEDESTRIANS, PRESETS, MethodConfig, RunConfig, SelfTrainingConfig,
-                     SimulationConfig, get_preset)
+from .config import (ABLATIONS, BASELINES, FAST3D, FAST3D_TIGHTEST, FAST3D_XY_PEDESTRIANS, PRESETS,
+                     MethodConfig, RunConfig, SelfTrainingConfig, SimulationConfig, get_preset)
 from .loop import CycleRecord, SelfTrainingResult, pseudo_label_agreement, self_train, should_stop
 from .stages import StageStore
 
-__all__ = ["ABLATIONS", "BASELINES", "FAST3D", "FAST3D_SMOOTHED", "FAST3D_TIGHTEST",
-           "FAST3D_XY_PEDESTRIANS", "PRESETS",
+__all__ = ["ABLATIONS", "BASELINES", "FAST3D", "FAST3D_TIGHTEST", "FAST3D_XY_PEDESTRIANS", "PRESETS",
            "MethodConfig", "RunConfig", "SelfTrainingConfig", "SimulationConfig", "get_preset", "CycleRecord",
            "SelfTrainingResult", "pseudo_label_agreement", "self_train", "should_stop",
            "StageStore"]

@@ -8,8 +8,7 @@ Frozen dataclasses with a docstring and a unit for every field; presets are Pyth
 - ``full``: the benchmark. Both built-in detectors, more and longer sequences, every baseline
   (naive self-training, Kalman tracker, SN), every FAST3D ablation, and two variants beside the
   paper's FAST3D, not in the paper: FAST3D with x-y TTA for pedestrians
-  (:data:`FAST3D_XY_PEDESTRIANS`), with the tightest TTA merge (:data:`FAST3D_TIGHTEST`), and
-  with that merge and smoothed tracks (:data:`FAST3D_SMOOTHED`).
+  (:data:`FAST3D_XY_PEDESTRIANS`) and with the tightest TTA merge (:data:`FAST3D_TIGHTEST`).
 
 :func:`config_to_dict` / :func:`config_from_dict` round-trip a :class:`RunConfig` through YAML
 (``config.yaml`` in the run folder).
@@ -169,7 +168,8 @@ class MethodConfig:
     """seconds; this method's :attr:`fast3d.refinement.RefinementConfig.smooth_window` (each
     box's centre from a line fitted to its track's detections within +- this window; ``0``:
     off; not in the paper). ``None``: the run's ``pseudo_labeling.refinement.smooth_window``
-    (off by default)"""
+    (off by default). Not a `full` preset row: measured (benchmarks/results/run.md, session 25)
+    its labels gain, the re-trained models do not"""
     epochs_per_cycle: int | None = None
     """epochs of re-training per cycle for this method (count); ``None``: the run's
     :attr:`SelfTrainingConfig.epochs_per_cycle` (default 4, Sec. 4.1). The paper's 4 epochs are
@@ -230,13 +230,6 @@ FAST3D_XY_PEDESTRIANS = MethodConfig("FAST3D horizontal TTA for pedestrians",
 #: 70.5, Pedestrian @0.5 64.1 / 56.1 -> 65.0 / 59.6; anchor head Vehicle @0.7 63.2 / 63.1 ->
 #: 65.1 / 64.2, Pedestrian @0.5 64.4 / 52.7 -> 64.0 / 55.3
 FAST3D_TIGHTEST = MethodConfig("FAST3D tightest TTA merge", tta_merge="tightest")
-#: :data:`FAST3D_TIGHTEST` with each box's centre fitted to its track's detections within +-0.5 s
-#: (:mod:`fast3d.refinement.smoothing`, not in the paper): the tracker's state lags moving
-#: objects where their flow falls short. Measured: see
-#: :attr:`fast3d.refinement.RefinementConfig.smooth_window` and benchmarks/results/run.md,
-#: session 25
-FAST3D_SMOOTHED = MethodConfig("FAST3D tightest merge, smoothed tracks", tta_merge="tightest",
-                               smooth_window=0.5)
 BASELINES = (MethodConfig("Naive ST", labels="naive"),
              MethodConfig("Kalman tracker", labels="kalman"))
 #: each ablation trains one cycle and is compared with FAST3D's first cycle: at the embedded
@@ -363,8 +356,7 @@ def _full() -> RunConfig:
     return RunConfig(preset="full", simulation=sim, detector_preset="full", source_epochs=8,
                      fully_supervised_epochs=16,
                      detector_heads=("center", "anchor"), self_training=SelfTrainingConfig(),
-                     methods=(FAST3D, FAST3D_XY_PEDESTRIANS, FAST3D_TIGHTEST, FAST3D_SMOOTHED)
-                     + BASELINES
+                     methods=(FAST3D, FAST3D_XY_PEDESTRIANS, FAST3D_TIGHTEST) + BASELINES
                      + ABLATIONS,
                      statistical_normalization=True)
 

@@ -20,8 +20,8 @@ Everything is rendered from one results dict (``results.json``, schema ``fast3d.
 with the IoU sets of the Waymo protocol (Sec. 4.1): strict 0.7 / 0.5 / 0.5 and loose 0.5 / 0.25 /
 0.25 for vehicle / pedestrian / cyclist. Method names: ``SO``, ``FAST3D``, ``FS``, ``SN``,
 ``Naive ST``, ``Kalman tracker`` and ``FAST3D ...`` variants: the ablations and the `full`
-preset's FAST3D variants, with x-y TTA for pedestrians, with the tightest TTA merge and with
-that merge and smoothed tracks (whose goals are checked too, :data:`GOAL_ROWS`).
+preset's FAST3D variants, with x-y TTA for pedestrians and with the tightest TTA merge (whose
+goals are checked too, :data:`GOAL_ROWS`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 
 from ..evaluation.waymo import LOOSE_IOU, STRICT_IOU
 from ..records import CLASS_NAMES
-from .config import FAST3D_SMOOTHED, FAST3D_TIGHTEST, FAST3D_XY_PEDESTRIANS
+from .config import FAST3D_TIGHTEST, FAST3D_XY_PEDESTRIANS
 from .stages import atomic_write_json, atomic_write_text
 
 SCHEMA = "fast3d.run_results"
@@ -173,9 +173,9 @@ def table_pseudo_labels(res: dict, head: str, method: str = "FAST3D") -> str:
 
 
 #: rows the goals are checked for: the paper's FAST3D and, where a run has them, the `full`
-#: preset's variants with x-y TTA for pedestrians, with the tightest TTA merge and with that merge
-#: and smoothed tracks (not in the paper)
-GOAL_ROWS = ("FAST3D", FAST3D_XY_PEDESTRIANS.name, FAST3D_TIGHTEST.name, FAST3D_SMOOTHED.name)
+#: preset's variants with x-y TTA for pedestrians and with the tightest TTA merge (not in the
+#: paper)
+GOAL_ROWS = ("FAST3D", FAST3D_XY_PEDESTRIANS.name, FAST3D_TIGHTEST.name)
 
 
 def goal_checks(res: dict) -> list[str]:
