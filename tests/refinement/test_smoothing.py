@@ -43,6 +43,8 @@ def test_noise_is_averaged_over_the_window():
 def test_window_zero_is_the_papers_refinement():
     ts, _ = moving_track()
     assert smooth_centres(ts, TIMES, window=0.0) is ts
+    predicted_only, _ = moving_track(det=lambda f: False)  # no detection to fit: unchanged
+    assert smooth_centres(predicted_only, TIMES, window=0.5) is predicted_only
 
 
 def test_no_extrapolation_past_the_detections_and_too_few_left_alone():

@@ -33,7 +33,7 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
     """Each box's centre (x, y) from a line fit of its track's detection centres in time.
 
     Args:
-        tracks: tracks in the world frame (rows sorted by track, then frame, or in any order).
+        tracks: tracks in the world frame.
         times: ``float (F,)`` seconds of each frame of the sequence.
         window: half-width of the fit's time window, seconds (``0``: return ``tracks``).
         min_detections: fewest detections in a window for its box to be moved (>= 2).
@@ -43,7 +43,7 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
     if window < 0 or min_detections < 2:
         raise Fast3DError(f"smoothing needs window >= 0 and min_detections >= 2, got {window} / "
                           f"{min_detections}")
-    if window == 0 or len(tracks) == 0:
+    if window == 0 or not tracks.is_detection.any():
         return tracks
     times = np.asarray(times, np.float64)
     if times.shape != (tracks.num_frames,):
@@ -68,13 +68,13 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
     cy = np.concatenate([np.zeros((1, 2)), np.cumsum(y, axis=0)])
     cxy = np.concatenate([np.zeros((1, 2)), np.cumsum(x[:, None] * y, axis=0)])
     # sums about each row's own time u = x - t: the fit's intercept is the value at the row
-    s1 = _windowed(c1, lo, hi) - n * t
-    s2 = _windowed(c2, lo, hi) - 2.0 * t * _windowed(c1, lo, hi) + n * t * t
+    sx = _windowed(c1, lo, hi)
+    s1 = sx - n * t
+    s2 = _windowed(c2, lo, hi) - 2.0 * t * sx + n * t * t
     sy = _windowed(cy, lo, hi)
     suy = _windowed(cxy, lo, hi) - t[:, None] * sy
     det = n * s2 - s1 * s1
-    first = x[np.minimum(lo, max(len(d) - 1, 0))] if len(d) else np.zeros(len(tracks))
-    last = x[np.maximum(hi - 1, 0)] if len(d) else np.zeros(len(tracks))
+    first, last = x[np.minimum(lo, len(d) - 1)], x[np.maximum(hi - 1, 0)]  # (valid where n > 0)
     ok = (n >= min_detections) & (det > 1e-9) & (first <= t + eps) & (last >= t - eps)
     boxes = tracks.boxes.copy()
     with np.errstate(invalid="ignore", divide="ignore"):
