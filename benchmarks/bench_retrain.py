@@ -182,6 +182,8 @@ def main() -> None:
                     help="training seed (default: the run's cycle-1 seed, its seed + 1; another "
                          "one measures the training's own spread; models named ...-s<seed>)")
     args = ap.parse_args()
+    if args.refit_anchors and args.head != "anchor":
+        raise SystemExit(f"--refit-anchors is for the anchor head; --head is {args.head!r}")
     torch.set_num_threads(args.threads)
     from fast3d.detection.checkpoint import load_checkpoint
     from fast3d.detection.train import weights_digest

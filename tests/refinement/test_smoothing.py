@@ -63,6 +63,43 @@ def test_no_extrapolation_past_the_detections_and_too_few_left_alone():
     np.testing.assert_array_equal(out.boxes, ts.boxes)
 
 
+def _direct_fit(ts, times, window, min_detections):
+    """The same smoothing, one row at a time with ``np.linalg.lstsq`` (the reference)."""
+    out = ts.boxes.copy()
+    t = times[ts.frame_index]
+    for r in range(len(ts)):
+        same = (ts.track_id == ts.track_id[r]) & ts.is_detection
+        near = same & (np.abs(t - t[r]) <= window + 1e-6)
+        if near.sum() < min_detections or not t[near].min() - 1e-6 <= t[r] <= t[near].max() + 1e-6:
+            continue
+        a = np.stack([np.ones(near.sum()), t[near] - t[r]], 1)
+        if np.linalg.matrix_rank(a) < 2:
+            continue
+        out[r, :2] = np.linalg.lstsq(a, ts.det_boxes[near, :2], rcond=None)[0][0]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_a_direct_least_squares_fit(seed):
+    """Noisy detections, tracks starting late, gaps, a track without detections, windows on
+    frame times and far-away world coordinates."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(4):
+        start, length = int(rng.integers(0, 15)), int(rng.integers(1, 25))
+        for f in range(start, min(start + length, 40)):
+            rows.append({"track": k, "frame": f, "det": bool(rng.random() < 0.6) and k != 3,
+                         "box": [5e5 + 3.0 * f + rng.normal(0, 0.3), 4e6 + k * 10.0, 0, 4, 2, 1.5, 0]})
+    ts = build_tracks(rows, num_frames=40)
+    dets = ts.boxes.copy()
+    dets[:, :2] += rng.normal(0, 0.2, (len(ts), 2))
+    ts = ts.with_rows(det_boxes=dets)
+    times = np.arange(40) * 0.1 + 100.0
+    window, k = [0.2, 0.3, 0.5, 0.25, 1.0, 0.1][seed], 2 + seed % 3
+    out = smooth_centres(ts, times, window, k)
+    np.testing.assert_allclose(out.boxes, _direct_fit(ts, times, window, k), atol=1e-6, rtol=0)
+
+
 def test_tracks_do_not_mix():
     from fast3d.tracking import TrackSet
     a, ta = moving_track(track=1, speed=10.0, lag=0.5, y=0.0)
@@ -99,7 +136,7 @@ def test_refine_smooths_before_filtering():
     ts = track_sequence(frames, dets, short)
     assert ts.num_tracks == 1
     truth = np.array([transform_boxes(f.boxes.boxes, f.pose)[0, :2] for f in frames])
-    plain = refine(ts, frames, short, RefinementConfig(recovery_min_detections=2))
+    plain = refine(ts, frames, short, RefinementConfig())
     smooth = refine(ts, frames, short, RefinementConfig(smooth_window=0.5))
     np.testing.assert_array_equal(smooth["tracked"].boxes, ts.boxes)  # the tracker's own output
     lag = np.abs(plain["filtered"].boxes[:, 0] - truth[:, 0])

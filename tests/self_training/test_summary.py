@@ -44,5 +44,5 @@ def test_notes_name_smoothed_tracks():
     pl = PseudoLabelConfig()
     run_wide = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, smooth_window=0.3)),
                          methods=(FAST3D, MethodConfig("off", smooth_window=0.0)))
-    text = " ".join(run_notes(run_wide, 1.0))
-    assert "FAST3D (+-0.3 s)." in text and "off" not in text.split("time window")[1]
+    note = [n for n in run_notes(run_wide, 1.0) if "time window" in n]
+    assert len(note) == 1 and note[0].endswith("FAST3D (+-0.3 s).") and "off" not in note[0]

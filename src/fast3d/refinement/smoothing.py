@@ -38,7 +38,8 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
         window: half-width of the fit's time window, seconds (``0``: return ``tracks``).
         min_detections: fewest detections in a window for its box to be moved (>= 2).
     Returns:
-        the tracks with the smoothed centres (``det_boxes`` keep the detections).
+        the tracks with the smoothed centres. ``det_boxes`` keep the detections, also on rows
+        without one (whose ``boxes`` then differ from them, as after the size correction).
     """
     if window < 0 or min_detections < 2:
         raise Fast3DError(f"smoothing needs window >= 0 and min_detections >= 2, got {window} / "
@@ -61,7 +62,12 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
     lo = np.searchsorted(key, rt * span + t - window - eps, side="left")
     hi = np.searchsorted(key, rt * span + t + window + eps, side="right")
     n = hi - lo
-    x, y = t[d], tracks.det_boxes[d, :2]
+    # centres about each track's first detection: running sums of world coordinates (UTM-sized
+    # in some datasets) would lose millimetres to centimetres of their digits
+    ref = np.zeros((tracks.num_tracks, 2))
+    first_det = np.r_[True, rt[d][1:] != rt[d][:-1]]
+    ref[rt[d][first_det]] = tracks.det_boxes[d[first_det], :2]
+    x, y = t[d], tracks.det_boxes[d, :2] - ref[rt[d]]
     zero = np.zeros((1,))
     c1 = np.concatenate([zero, np.cumsum(x)])
     c2 = np.concatenate([zero, np.cumsum(x * x)])
@@ -79,5 +85,5 @@ def smooth_centres(tracks: TrackSet, times: np.ndarray, window: float,
     boxes = tracks.boxes.copy()
     with np.errstate(invalid="ignore", divide="ignore"):
         centre = (s2[:, None] * sy - s1[:, None] * suy) / det[:, None]
-    boxes[ok, :2] = centre[ok]
+    boxes[ok, :2] = centre[ok] + ref[rt[ok]]
     return tracks.with_rows(boxes=boxes)
