@@ -34,9 +34,9 @@ from .config import RefinementConfig
 from .correction import correct_tracks, trim_empty_tails
 from .filtering import filter_tracks
 from .height import height_from_points
-from .smoothing import smooth_centres
 from .recovery import (drop_duplicate_rows, drop_rows_inside_larger, recover_tracks,
                        trim_recovered_tails)
+from .smoothing import smooth_centres
 
 #: the stages :func:`refine` returns, in order
 STAGES: tuple[str, ...] = ("tracked", "filtered", "corrected", "recovered", "completed")

@@ -43,9 +43,9 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
                      "above the pseudo-label threshold holding the most points, not the most "
                      "confident (not in the paper): "
                      + ", ".join(tight) + ".")
-    run_window = cfg.pseudo_labeling.refinement.smooth_window
-    smooth = [f"{m.name} (+-{w:g} s)" for m in cfg.methods if m.labels != "naive"
-              for w in [run_window if m.smooth_window is None else m.smooth_window] if w > 0]
+    windows = {m.name: m.pseudo_label_config(cfg.pseudo_labeling).refinement.smooth_window
+               for m in cfg.methods if m.labels != "naive"}
+    smooth = [f"{name} (+-{w:g} s)" for name, w in windows.items() if w > 0]
     if smooth:
         notes.append("Each pseudo-label's centre is fitted to its track's detections within a "
                      "time window, not the tracker's state (not in the paper): "
