@@ -61,6 +61,13 @@ def test_cli_config_file(tmp_path, capsys, monkeypatch):
     assert seen["cfg"].refinement.smooth_window == 0.0
     assert main(args + ["--smooth-window", "0.5"]) == 0
     assert seen["cfg"].refinement.smooth_window == 0.5 and seen["cfg"].refinement.size_top_k == 6
+    assert seen["cfg"].refinement.square_classes == ("Pedestrian",)  # the default
+    assert main(args + ["--square-classes"]) == 0  # none: the paper's sizes
+    assert seen["cfg"].refinement.square_classes == ()
+    assert main(args + ["--square-classes", "Pedestrian", "Cyclist"]) == 0
+    assert seen["cfg"].refinement.square_classes == ("Pedestrian", "Cyclist")
+    assert main(args + ["--square-classes", "Pedestrians"]) == 2
+    assert "square_classes" in capsys.readouterr().err
     cfg_file.write_text("refinement: {size_top_kk: 6}\n")
     assert main(args) == 2
     assert "size_top_kk" in capsys.readouterr().err

@@ -48,12 +48,38 @@ def test_pedestrian_height_is_the_mean_of_all_its_detections(make_tracks, cls):
              "box": [0.14 * f, 0, 0, l, 0.7, h, 0]}
             for f, (pts, l, h) in enumerate([(10, 0.6, 1.6), (50, 1.0, 2.1), (40, 0.9, 2.0),
                                              (30, 0.8, 1.9), (5, 0.5, 1.4)])]
-    out, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1)
+    sizes = RefinementConfig(square_classes=())  # length and width as detected
+    out, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1, sizes)
     np.testing.assert_allclose(out.boxes[:, 3], 0.9)  # l: top three by points either way
     np.testing.assert_allclose(out.boxes[:, 5], 1.8 if cls == "Pedestrian" else 2.0)
     paper, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1,
-                              RefinementConfig(height_all_classes=()))
+                              RefinementConfig(height_all_classes=(), square_classes=()))
     np.testing.assert_allclose(paper.boxes[:, 5], 2.0)
+
+
+def test_square_classes_get_a_square_footprint_of_their_mean_length_and_width(make_tracks):
+    """``square_classes``: the listed classes' corrected length and width are both the mean of
+    the top-3 length and width, so the footprint does not depend on the (unreliable) heading;
+    other classes and the height are untouched."""
+    rows = []
+    for k, cls in enumerate(("Pedestrian", "Vehicle")):
+        rows += [{"track": k, "frame": f, "pts": pts, "cls": cls, "vel": [1.4, 0, 0],
+                  "box": [0.14 * f, 5.0 * k, 0, l, w, 1.7, 0.3 * f]}
+                 for f, (pts, l, w) in enumerate([(10, 0.6, 0.4), (50, 1.1, 0.7), (40, 1.0, 0.6),
+                                                  (30, 0.9, 0.5)])]
+    ts = make_tracks(rows)
+    cfg = RefinementConfig(square_classes=("Pedestrian",), height_all_classes=())
+    out, _ = correct_tracks(ts, np.arange(20) * 0.1, cfg)
+    ped, veh = out.row_track == 0, out.row_track == 1
+    np.testing.assert_allclose(out.boxes[ped, 3:6], [[0.8, 0.8, 1.7]] * 4)  # (1.0 + 0.6) / 2
+    np.testing.assert_allclose(out.boxes[veh, 3:5], [[1.0, 0.6]] * 4)
+    np.testing.assert_allclose(out.boxes[:, 6], ts.boxes[:, 6])  # headings kept
+    paper, _ = correct_tracks(ts, np.arange(20) * 0.1,
+                              RefinementConfig(height_all_classes=(), square_classes=()))
+    np.testing.assert_allclose(paper.boxes[ped, 3:5], [[1.0, 0.6]] * 4)
+    assert RefinementConfig().square_classes == ("Pedestrian",)  # the default (session 26)
+    with pytest.raises(ConfigError, match="square_classes"):
+        RefinementConfig(square_classes=("Pedestrians",))
 
 
 def test_static_vehicle_gets_mean_position_and_heading(make_tracks):

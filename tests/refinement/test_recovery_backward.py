@@ -214,6 +214,8 @@ def test_a_small_recovered_box_inside_a_kept_box_is_dropped(make_tracks):
     for bad in (0.0, 1.0, 1.5):  # 1: nothing is more than all inside (a no-op)
         with pytest.raises(ConfigError):
             RefinementConfig(recovery_duplicate_inside=bad)
+        with pytest.raises(ConfigError, match="duplicate_inside"):
+            RefinementConfig(duplicate_inside=bad)
 
 
 def test_inside_share_partial_and_rotated(make_tracks):
@@ -273,8 +275,10 @@ def test_refine_applies_both_inside_rules_with_the_configured_share(monkeypatch)
     dets = [d.with_(boxes=transform_boxes(d.boxes, f.pose), frame="world")
             for f, d in zip(frames, detections_from_gt(frames, np.ones(8, bool)))]
     tracks = track_sequence(frames, dets, flows)
-    for iou, inside in ((0.1, 0.5), (None, None), (0.2, 0.7)):
+    for iou, inside, kept in ((0.1, 0.5, None), (None, None, 0.5), (0.2, 0.7, 0.3)):
         calls.clear()
         refine(tracks, frames, flows, RefinementConfig(recovery_duplicate_iou=iou,
-                                                       recovery_duplicate_inside=inside))
-        assert calls == [("dup", iou, inside), ("larger", inside)]
+                                                       recovery_duplicate_inside=inside,
+                                                       duplicate_inside=kept))
+        # the kept tracks' own rule first (``duplicate_inside``), then the recovered rows'
+        assert calls == [("larger", kept), ("dup", iou, inside), ("larger", inside)]

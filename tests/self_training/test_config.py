@@ -53,6 +53,8 @@ def test_bad_configs():
         RunConfig(detector_heads=("pointrcnn",))
     with pytest.raises(ConfigError, match="smooth_window"):
         MethodConfig("s", smooth_window=-0.5)
+    with pytest.raises(ConfigError, match="square_classes"):
+        MethodConfig("s", square_classes=("Pedestrians",))
 
 
 def test_a_methods_smoothing_window_replaces_the_runs():
@@ -65,6 +67,20 @@ def test_a_methods_smoothing_window_replaces_the_runs():
     assert got.refinement.smooth_window == 0.5 and got.refinement.size_top_k == pl.refinement.size_top_k
     run_on = replace(pl, refinement=replace(pl.refinement, smooth_window=0.3))
     assert MethodConfig("c", smooth_window=0.0).pseudo_label_config(run_on).refinement.smooth_window == 0.0
+
+
+def test_a_methods_square_classes_replace_the_runs():
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+    pl = PseudoLabelConfig()
+    got = MethodConfig("b", square_classes=("Pedestrian",), smooth_window=0.5).pseudo_label_config(pl)
+    assert got.refinement.square_classes == ("Pedestrian",) and got.refinement.smooth_window == 0.5
+    run_on = replace(pl, refinement=replace(pl.refinement, square_classes=("Pedestrian",)))
+    assert MethodConfig("c").pseudo_label_config(run_on) is run_on  # None keeps the run's
+    assert MethodConfig("d", square_classes=()).pseudo_label_config(run_on).refinement.square_classes == ()
+    back = config_from_dict(MethodConfig, {"name": "e", "square_classes": ["Pedestrian"]})
+    assert back.square_classes == ("Pedestrian",)
 
 
 def test_partial_yaml_overrides_the_named_preset(tmp_path):

@@ -118,10 +118,16 @@ def test_pseudo_label_settings_added_since_match_what_the_older_code_did():
     from fast3d.self_training.run import EXTENDS
     new = config_to_dict(PseudoLabelConfig())
     old = {**new, "refinement": {k: v for k, v in new["refinement"].items()
-                                 if k not in ("smooth_window", "smooth_min_detections")}}
-    assert EXTENDS["pseudo_labeling"](old, new)  # written before smoothing existed: it was off
+                                 if k not in ("smooth_window", "smooth_min_detections",
+                                              "square_classes", "duplicate_inside")}}
+    # a folder written before these existed made no square footprints: it extends only where
+    # the new config pins that (square pedestrians are the default since session 26)
+    assert not EXTENDS["pseudo_labeling"](old, new)
+    pinned = {**new, "refinement": {**new["refinement"], "square_classes": []}}
+    assert EXTENDS["pseudo_labeling"](old, pinned)  # smoothing and duplicate dropping were off
     pl = PseudoLabelConfig()
     on = config_to_dict(replace(pl, refinement=replace(pl.refinement, smooth_window=0.5)))
+    on = {**on, "refinement": {**on["refinement"], "square_classes": []}}
     assert not EXTENDS["pseudo_labeling"](old, on)  # a real change: the labels would differ
     assert not EXTENDS["pseudo_labeling"](new, {**new, "score_threshold": 0.7})
     assert not EXTENDS["pseudo_labeling"]({**old, "refinement": None}, new)
@@ -131,3 +137,7 @@ def test_pseudo_label_settings_added_since_match_what_the_older_code_did():
     assert EXTENDS["methods"]([{k: v for k, v in m.items() if k != "smooth_window"}], [m])
     assert not EXTENDS["methods"]([{k: v for k, v in m.items() if k != "smooth_window"}],
                                   [dict(m, smooth_window=0.5)])
+    older = {k: v for k, v in m.items() if k not in ("smooth_window", "square_classes")}
+    assert EXTENDS["methods"]([older], [m])
+    assert not EXTENDS["methods"]([older], [dict(m, square_classes=["Pedestrian"])])
+

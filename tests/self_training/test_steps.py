@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from fast3d.records import CLASS_NAMES
 from fast3d.self_training.artifacts import read_box_folder, write_box_folder
 from fast3d.self_training.config import FAST3D, MethodConfig
 from fast3d.self_training.steps import final_stage, pseudo_labels, retrain_config
@@ -42,6 +43,18 @@ def test_ablations_drop_their_step(scene):
     assert _n(no_rec["recovered"]) == _n(full["corrected"])
     none = pseudo_labels(frames, dets, flows, MethodConfig("c", recovery=False, backward_completion=False))
     assert _n(none["completed"]) == _n(full["corrected"])
+
+
+def test_a_methods_square_classes_reach_the_refinement(scene):
+    frames, dets, flows = scene
+    got = pseudo_labels(frames, dets, flows, MethodConfig("q", square_classes=CLASS_NAMES))
+    plain = pseudo_labels(frames, dets, flows, FAST3D)
+    boxes = np.concatenate([b.boxes for b in got["completed"]])
+    assert len(boxes) and np.allclose(boxes[:, 3], boxes[:, 4])  # square footprints
+    ref = np.concatenate([b.boxes for b in plain["completed"]])
+    assert not np.allclose(ref[:, 3], ref[:, 4])
+    for a, b in zip(got["tracked"], plain["tracked"]):  # the tracker is untouched
+        np.testing.assert_array_equal(a.boxes, b.boxes)
 
 
 def test_a_methods_smoothing_window_reaches_the_refinement(scene):

@@ -46,3 +46,24 @@ def test_notes_name_smoothed_tracks():
                          methods=(FAST3D, MethodConfig("off", smooth_window=0.0)))
     note = [n for n in run_notes(run_wide, 1.0) if "time window" in n]
     assert len(note) == 1 and note[0].endswith("FAST3D (+-0.3 s).") and "off" not in note[0]
+
+
+def test_notes_name_square_footprints_and_dropped_duplicates():
+    from dataclasses import replace
+
+    from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+    pl = PseudoLabelConfig()
+    plain = " ".join(run_notes(RunConfig(), 1.0))  # the default: pedestrians, every row
+    assert "square footprint" in plain and "Pedestrian, in every tracked row." in plain
+    assert "larger box of another track" not in plain
+    cfg = RunConfig(methods=(FAST3D, MethodConfig("sq", square_classes=("Pedestrian", "Cyclist")),
+                             MethodConfig("off", square_classes=()),
+                             MethodConfig("naive", labels="naive", square_classes=("Vehicle",))))
+    text = " ".join(run_notes(cfg, 1.0))
+    assert ": FAST3D (Pedestrian), sq (Pedestrian, Cyclist), off (none)." in text
+    assert "naive (" not in text  # no tracks, no footprints
+    paper = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, square_classes=())))
+    assert "square footprint" not in " ".join(run_notes(paper, 1.0))
+    dedup = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, duplicate_inside=0.5)))
+    note = [n for n in run_notes(dedup, 1.0) if "larger box of another track" in n]
+    assert len(note) == 1 and note[0].endswith(": FAST3D.")

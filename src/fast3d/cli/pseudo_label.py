@@ -44,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds: each box's centre from a line fitted to its track's "
                              "detections within +- this window (not in the paper; default 0, "
                              "off; 0.5 was measured; overrides --config)")
+    parser.add_argument("--square-classes", nargs="*", default=None, metavar="CLASS",
+                        help="classes whose pseudo-labels get a square footprint, length and "
+                             "width both their mean (not in the paper; default Pedestrian, "
+                             "whose heading is unreliable; none given: the paper's sizes; "
+                             "overrides --config)")
     parser.add_argument("--export", nargs="*", default=[], choices=("kitti-tracking", "pcdet"),
                         help="also write KITTI tracking label files and/or the ST3D pickle")
     parser.add_argument("--no-report", action="store_true", help="skip the quality report")
@@ -71,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = replace(cfg, fov_deg=None if args.fov >= 180 else args.fov)
     if args.smooth_window is not None:
         cfg = replace(cfg, refinement=replace(cfg.refinement, smooth_window=args.smooth_window))
+    if args.square_classes is not None:
+        cfg = replace(cfg, refinement=replace(cfg.refinement, square_classes=tuple(args.square_classes)))
     # the tightest merge chooses only boxes the pseudo-labels' threshold keeps (with NMS the
     # field keeps its default, as folders written before it record)
     tight = scaling["merge"] == "tightest"

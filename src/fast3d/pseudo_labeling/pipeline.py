@@ -40,7 +40,9 @@ FINAL_STAGE = "completed"
 #: settings added to :class:`PseudoLabelConfig` after configs were saved (key path) -> the value the
 #: code before them behaved as: a saved config lacking them still resumes (:func:`with_implied`)
 IMPLIED: dict[tuple[str, ...], object] = {("refinement", "smooth_window"): 0.0,
-                                          ("refinement", "smooth_min_detections"): 3}
+                                          ("refinement", "smooth_min_detections"): 3,
+                                          ("refinement", "square_classes"): [],
+                                          ("refinement", "duplicate_inside"): None}
 
 
 def with_implied(saved: dict) -> dict | None:

@@ -60,6 +60,18 @@ class RefinementConfig:
     preference for large boxes; it shrank the boxes (the large 0.8-scale boxes are the ones that
     undo the source size bias in length and width) and lowered vehicle pseudo-label strict
     P / R from 42.6 / 34.5 to 30.5 / 24.7 % (quick run, 4 x 20 frames)."""
+    square_classes: tuple[str, ...] = ("Pedestrian",)
+    """Classes whose corrected footprint is square, length and width both the mean of the
+    track's corrected length and width (not in the paper; ``()``: the paper's sizes). A
+    pedestrian's heading cannot be read from a few LiDAR points: the final pedestrian labels'
+    box axis was off by a median 38 / 42 deg (center / anchor head), so a length and width
+    fitted along it miss as often as they fit; a square footprint does not depend on it.
+    Measured (session 26, benchmarks/results/run.md; the ``full`` preset's tightest-merge
+    labels, 12 x 40 target frames): pedestrian labels P / R at IoU 0.5 75.0 / 52.3 -> 78.6 /
+    54.8 % (center) and 72.2 / 57.4 -> 74.0 / 58.8 % (anchor); the models re-trained on them
+    (one cycle, held-out sets 704 / 705, AP_3D Pedestrian @0.5) 65.0 / 59.6 -> 75.9 / 62.2
+    (center) and 64.0 / 55.3 -> 73.3 / 56.x (anchor). Chosen on the target training split's
+    labels (weakly supervised, like the other settings measured there)."""
     height_all_classes: tuple[str, ...] = ("Pedestrian",)
     """Classes whose box height is the mean over all of a track's detections, its length and
     width staying those of its :attr:`size_top_k` with the most points (not in the paper;
@@ -207,6 +219,20 @@ class RefinementConfig:
     whole precision drop of cyclist recovery (-4.1 points with GT flow, -15.8 with ICP flow).
     The same share inside a larger box of another recovered track drops a row too (tuning seed
     12: two such "cyclists" rode on cars that were recovered themselves)."""
+    duplicate_inside: float | None = None
+    """Rows of the kept (filtered) tracks with more than this share of their BEV area inside a
+    larger box of another kept track in the same frame are dropped after the correction
+    (:func:`fast3d.refinement.recovery.drop_rows_inside_larger`, the rule
+    :attr:`recovery_duplicate_inside` applies to recovered rows); ``None``: kept (the paper).
+    Not in the paper. A too-small TTA box at one end of a large vehicle overlaps the vehicle's
+    own box at a BEV IoU below the TTA merge's 0.25 and becomes a second track: of the anchor
+    head's 428 final vehicle labels on no object (``full`` preset, tightest merge, session 26),
+    155 were such boxes, 3.05 m long on vehicles 5.33 m long (medians). With 0.5, the anchor
+    head's vehicle labels at IoU 0.7 went from 77.1 / 69.6 to 79.3 / 69.6 % (0.3: 80.1 / 69.6),
+    its pedestrian labels' precision from 72.2 to 73.5 %; the center head's from 89.6 to 89.9 and
+    75.0 to 75.9 %. Off: removing every false positive (``bench_retrain.py --labels
+    METHOD_tp``) moved the re-trained anchor model by +0.8 / +1.3 at Vehicle @0.7, so a third of
+    them is below what one training can show."""
     recovery_iou_type: str = "bev"
     """IoU kind of the recovery test, ``"bev"`` or ``"3d"`` (not in the paper; BEV as for
     association)."""
@@ -286,6 +312,8 @@ class RefinementConfig:
                    or 0 <= self.recovery_duplicate_iou < 1),
                   ("recovery_duplicate_inside", self.recovery_duplicate_inside is None
                    or 0 < self.recovery_duplicate_inside < 1),
+                  ("duplicate_inside", self.duplicate_inside is None
+                   or 0 < self.duplicate_inside < 1),
                   ("recovery_tail", self.recovery_tail in ("keep", "motion", "cut")),
                   ("recovery_anchor", self.recovery_anchor in ("tracker", "detections")),
                   ("recovery_anchor_detections", self.recovery_anchor_detections is None
@@ -300,7 +328,7 @@ class RefinementConfig:
                   ("backward_motion_rel_tolerance", self.backward_motion_rel_tolerance >= 0)]
         # class lists: a misspelt name would silently switch a rule off
         checks += [(name, set(getattr(self, name)) <= set(CLASS_NAMES))
-                   for name in ("height_all_classes", "static_classes", "motion_heading_classes",
+                   for name in ("height_all_classes", "square_classes", "static_classes", "motion_heading_classes",
                                 "height_classes")]
         for name, ok in checks:
             if not ok:

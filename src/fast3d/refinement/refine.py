@@ -66,6 +66,7 @@ def refine(tracks: TrackSet, frames: list[Frame], flows: list[Flow | None],
     if cfg.trim_empty_tails:
         corrected, rec = trim_empty_tails(corrected), trim_empty_tails(rec)
     corrected, rec = height_from_points([corrected, rec], frames, flows, cfg)
+    corrected = drop_rows_inside_larger(corrected, cfg.duplicate_inside)
     rec = drop_duplicate_rows(rec, corrected, cfg.recovery_duplicate_iou,
                               cfg.recovery_duplicate_inside)
     rec = drop_rows_inside_larger(rec, cfg.recovery_duplicate_inside)

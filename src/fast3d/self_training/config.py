@@ -170,6 +170,10 @@ class MethodConfig:
     off; not in the paper). ``None``: the run's ``pseudo_labeling.refinement.smooth_window``
     (off by default). Not a `full` preset row: measured (benchmarks/results/run.md, session 25)
     its labels gain, the re-trained models do not"""
+    square_classes: tuple[str, ...] | None = None
+    """classes whose corrected pseudo-label footprint is square, this method's
+    :attr:`fast3d.refinement.RefinementConfig.square_classes` (not in the paper); ``None``: the
+    run's ``pseudo_labeling.refinement.square_classes``"""
     epochs_per_cycle: int | None = None
     """epochs of re-training per cycle for this method (count); ``None``: the run's
     :attr:`SelfTrainingConfig.epochs_per_cycle` (default 4, Sec. 4.1). The paper's 4 epochs are
@@ -186,6 +190,8 @@ class MethodConfig:
             if v is not None and v < 1:
                 raise ConfigError(f"methods[{self.name!r}].{key} must be >= 1 or null, got {v}")
         check_class_names(self.tta_horizontal_classes, f"methods[{self.name!r}].tta_horizontal_classes")
+        if self.square_classes is not None:
+            check_class_names(self.square_classes, f"methods[{self.name!r}].square_classes")
         if self.smooth_window is not None and not self.smooth_window >= 0:
             raise ConfigError(f"methods[{self.name!r}].smooth_window must be >= 0 seconds or "
                               f"null, got {self.smooth_window}")
@@ -205,10 +211,12 @@ class MethodConfig:
 
     def pseudo_label_config(self, pl_cfg: PseudoLabelConfig) -> PseudoLabelConfig:
         """The run's :class:`fast3d.pseudo_labeling.PseudoLabelConfig` with this method's own
-        smoothing window applied (``None`` keeps the run's)."""
-        if self.smooth_window is None:
+        smoothing window and square classes applied (``None`` keeps the run's)."""
+        own = {k: v for k, v in (("smooth_window", self.smooth_window),
+                                 ("square_classes", self.square_classes)) if v is not None}
+        if not own:
             return pl_cfg
-        return replace(pl_cfg, refinement=replace(pl_cfg.refinement, smooth_window=self.smooth_window))
+        return replace(pl_cfg, refinement=replace(pl_cfg.refinement, **own))
 
 
 FAST3D = MethodConfig("FAST3D")

@@ -53,7 +53,8 @@ def _same_method(old: dict, new: dict | None) -> bool:
 #: MethodConfig settings added after run folders were written -> the value the code before them
 #: behaved as (``tta_cycles`` is absent: before it, TTA ran in every cycle, not the default)
 IMPLIED = {"epochs_per_cycle": None, "max_cycles": None, "tta_vertical": True,
-           "tta_horizontal_classes": [], "tta_merge": "nms", "smooth_window": None}
+           "tta_horizontal_classes": [], "tta_merge": "nms", "smooth_window": None,
+           "square_classes": None}
 
 
 def _tta_kind(method: MethodConfig) -> str:

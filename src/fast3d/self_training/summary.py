@@ -43,13 +43,27 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
                      "above the pseudo-label threshold holding the most points, not the most "
                      "confident (not in the paper): "
                      + ", ".join(tight) + ".")
-    windows = {m.name: m.pseudo_label_config(cfg.pseudo_labeling).refinement.smooth_window
-               for m in cfg.methods if m.labels != "naive"}
-    smooth = [f"{name} (+-{w:g} s)" for name, w in windows.items() if w > 0]
+    refinements = {m.name: m.pseudo_label_config(cfg.pseudo_labeling).refinement
+                   for m in cfg.methods if m.labels != "naive"}
+    smooth = [f"{name} (+-{r.smooth_window:g} s)" for name, r in refinements.items()
+              if r.smooth_window > 0]
     if smooth:
         notes.append("Each pseudo-label's centre is fitted to its track's detections within a "
                      "time window, not the tracker's state (not in the paper): "
                      + ", ".join(smooth) + ".")
+    square = {name: r.square_classes for name, r in refinements.items()}
+    if any(square.values()):
+        what = ("Some classes' pseudo-labels get a square footprint, length and width both their "
+                "mean, as their heading is unreliable (not in the paper): ")
+        if len(set(square.values())) == 1:
+            notes.append(what + ", ".join(next(iter(square.values()))) + ", in every tracked row.")
+        else:
+            notes.append(what + ", ".join(f"{name} ({', '.join(c) or 'none'})"
+                                          for name, c in square.items()) + ".")
+    dedup = [name for name, r in refinements.items() if r.duplicate_inside is not None]
+    if dedup:
+        notes.append("A kept track's boxes mostly inside a larger box of another track are "
+                     "dropped (not in the paper): " + ", ".join(dedup) + ".")
     if any(m.labels == "kalman" for m in cfg.methods):
         notes.append("'Kalman tracker' is an AB3DMOT-style constant-velocity tracker whose tracks "
                      "go through FAST3D's refinement; it stands in for DREAMING in Table 3.")
