@@ -70,8 +70,9 @@ class RefinementConfig:
     labels, 12 x 40 target frames): pedestrian labels P / R at IoU 0.5 75.0 / 52.3 -> 78.6 /
     54.8 % (center) and 72.2 / 57.4 -> 74.0 / 58.8 % (anchor); the models re-trained on them
     (one cycle, held-out sets 704 / 705, AP_3D Pedestrian @0.5) 65.0 / 59.6 -> 75.9 / 62.2
-    (center) and 64.0 / 55.3 -> 73.3 / 56.x (anchor). Chosen on the target training split's
-    labels (weakly supervised, like the other settings measured there)."""
+    (center) and 64.0 / 55.3 -> 73.3 / 59.3 (anchor), 87-97 % of the gap to FS. Chosen on the
+    target training split's labels (weakly supervised, like the other settings measured
+    there)."""
     height_all_classes: tuple[str, ...] = ("Pedestrian",)
     """Classes whose box height is the mean over all of a track's detections, its length and
     width staying those of its :attr:`size_top_k` with the most points (not in the paper;

@@ -1,0 +1,160 @@
+"""Refinement settings (Sec. 3.3 and the ones not in the paper) on a run's own inputs (issue 9).
+
+Re-labels the target training split of a finished ``fast3d run`` folder from one method folder's
+cycle-1 raw (TTA) detections and the run's ICP flow, through that method's label source
+(``--labels fast3d`` or ``kalman``), once per ``--variants`` entry: a comma-separated list of
+:class:`fast3d.refinement.RefinementConfig` fields over the defaults (``key=value``; a
+``*_classes`` field takes ``+``-joined class names, empty for none; ``""`` is the defaults). No
+detector runs. Prints per variant:
+
+- final pseudo-label precision / recall per class (strict IoU: 0.7 vehicles, 0.5 others;
+  +-60 deg, < 75 m; :func:`fast3d.evaluation.pseudo_label_quality`);
+- for pedestrians matched to a ground-truth box (nearest within 1 m): the median error of the
+  box axis (deg, modulo 180) and the share at IoU 0.5 as labelled and with the true heading;
+- the vehicle labels on no object (no one-to-one BEV IoU > 0.25 with a ground-truth vehicle,
+  ``bench_retrain.py``'s match) and how many of those overlap a matched label (BEV IoU > 0.1):
+  a second, smaller track on an object that has its own;
+- the seconds of tracking + refinement over the split.
+
+Target labels are used here to *measure*; the pipeline never reads them.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_refine_variants.py --run /tmp/s23/anc --head anchor \\
+        --method fast3d_tightest_tta_merge --variants "square_classes=" "" \\
+        "duplicate_inside=0.5" "duplicate_inside=0.3"
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import typing
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from bench_retrain import gt_labels, match_labels
+from fast3d.data import open_dataset
+from fast3d.data.boxes_io import read_sequence_boxes
+from fast3d.evaluation import pseudo_label_quality
+from fast3d.evaluation.waymo import STRICT_IOU
+from fast3d.geometry import iou_bev, iou_pairs
+from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
+from fast3d.refinement import RefinementConfig
+from fast3d.self_training.config import MethodConfig
+from fast3d.self_training.steps import pseudo_labels, read_split_flows
+
+
+def parse_variant(text: str) -> dict:
+    """``"a=1,b_classes=Pedestrian+Cyclist"`` -> RefinementConfig changes, typed by the field."""
+    hints = typing.get_type_hints(RefinementConfig)
+    names = {f.name for f in fields(RefinementConfig)}
+    out = {}
+    for item in filter(None, text.split(",")):
+        key, _, val = item.partition("=")
+        if key not in names:
+            raise SystemExit(f"--variants {text!r}: {key!r} is not a RefinementConfig field")
+        tp = str(hints[key])
+        if key.endswith("_classes"):
+            out[key] = tuple(filter(None, val.split("+")))
+        elif val in ("None", "none", "null"):
+            out[key] = None
+        elif "float" in tp:
+            out[key] = float(val)
+        elif "int" in tp:
+            out[key] = int(val)
+        elif "bool" in tp:
+            out[key] = val.lower() in ("1", "true", "yes")
+        else:
+            out[key] = val
+    return out
+
+
+def pedestrian_cells(gt_frames, labels) -> list[str]:
+    """Median box-axis error (deg) and share at IoU 0.5 as labelled / with the true heading."""
+    gs, ps = [], []
+    for g, lab in zip(gt_frames, labels):
+        gb = g.boxes[g.classes == "Pedestrian"]
+        pb = lab.boxes[lab.classes == "Pedestrian"]
+        if not len(gb) or not len(pb):
+            continue
+        d = np.linalg.norm(gb[:, None, :2] - pb[None, :, :2], axis=-1)
+        j = d.argmin(1)
+        ok = d[np.arange(len(gb)), j] < 1.0
+        gs.append(gb[ok])
+        ps.append(pb[j[ok]])
+    if not gs:
+        return ["-"] * 3
+    G, P = np.concatenate(gs), np.concatenate(ps)
+    axis = np.abs(np.angle(np.exp(2j * (P[:, 6] - G[:, 6])))) / 2
+    Q = P.copy()
+    Q[:, 6] = G[:, 6]
+    return [f"{np.degrees(np.median(axis)):.0f}", f"{100 * np.mean(iou_pairs(G, P) >= 0.5):.1f}",
+            f"{100 * np.mean(iou_pairs(G, Q) >= 0.5):.1f}"]
+
+
+def unmatched_vehicles(gt_frames, labels) -> tuple[int, int]:
+    """Vehicle labels on no object, and those of them overlapping a matched label."""
+    alone = dup = 0
+    for g, lab in zip(gt_frames, labels):
+        li, _ = match_labels(lab, g)
+        un = np.setdiff1d(np.flatnonzero(lab.classes == "Vehicle"), li)
+        if not len(un):
+            continue
+        alone += len(un)
+        if len(li):
+            dup += int((iou_bev(lab.boxes[un], lab.boxes[li]) > 0.1).any(axis=1).sum())
+    return alone, dup
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
+    ap.add_argument("--head", default="anchor")
+    ap.add_argument("--method", default="fast3d_tightest_tta_merge",
+                    help="method folder under <run>/<head> whose cycle-1 raw detections are used")
+    ap.add_argument("--labels", default="fast3d", choices=("fast3d", "kalman"))
+    ap.add_argument("--variants", nargs="+", default=["square_classes=", ""])
+    args = ap.parse_args()
+    variants = [(v, parse_variant(v)) for v in args.variants]
+    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
+    seqs = []
+    for sid in ds.sequence_ids():
+        seq = ds.sequence(sid)
+        frames = [seq.frame(i) for i in range(len(seq))]
+        path = args.run / args.head / args.method / "cycle1" / "labels" / "raw" / f"{sid}.npz"
+        if not path.is_file():
+            raise SystemExit(f"{path}: no cycle-1 raw detections of {args.method!r} in this run")
+        raw = read_sequence_boxes(path)[1]
+        flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
+        seqs.append((frames, raw, flows, gt_labels(frames)))
+    gts = [f.boxes for frames, *_ in seqs for f in frames]
+    view = [g for *_, gt in seqs for g in gt]
+    print(f"{args.run}, {args.head}/{args.method}, labels {args.labels}: {len(seqs)} sequences, "
+          f"{len(gts)} frames; strict IoU, +-60 deg, < 75 m\n")
+    print("| variant | " + " | ".join(f"{c} P / R" for c in STRICT_IOU)
+          + " | Pedestrian axis err (deg) | Pedestrian IoU>=0.5 / with true heading"
+          " | Vehicle labels on no object / on a labelled object | track+refine (s) |")
+    print("|---|" + "---|" * len(STRICT_IOU) + "---|---|---|---|")
+    base = PseudoLabelConfig()
+    for text, changes in variants:
+        pl = replace(base, refinement=replace(base.refinement, **changes))
+        method = MethodConfig("bench", labels=args.labels)
+        final, t0 = [], time.perf_counter()
+        for frames, raw, flows, _ in seqs:
+            final += pseudo_labels(frames, raw, flows, method, pl)["completed"]
+        sec = time.perf_counter() - t0
+        q = pseudo_label_quality(final, gts, {"strict": STRICT_IOU}, ranges=None, fov_deg=60.0,
+                                 max_range=75.0)
+        pr = [f"{100 * q[f'strict/{c}/all']['precision']:.1f} / "
+              f"{100 * q[f'strict/{c}/all']['recall']:.1f}" for c in STRICT_IOU]
+        ped = pedestrian_cells(gts, final)
+        alone, dup = unmatched_vehicles(view, final)
+        print(f"| {text or 'defaults'} | " + " | ".join(pr) + f" | {ped[0]} | {ped[1]} / {ped[2]}"
+              f" | {alone} / {dup} | {sec:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
