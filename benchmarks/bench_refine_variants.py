@@ -9,7 +9,8 @@ detector runs. Prints per variant:
 
 - final pseudo-label precision / recall per class (strict IoU: 0.7 vehicles, 0.5 others;
   +-60 deg, < 75 m; :func:`fast3d.evaluation.pseudo_label_quality`);
-- for pedestrians matched to a ground-truth box (nearest within 1 m): the median error of the
+- for pedestrians matched to a ground-truth box with points (nearest within 1 m, +-60 deg;
+  ``bench_box_errors.matched_pairs``): the median error of the
   box axis (deg, modulo 180) and the share at IoU 0.5 as labelled and with the true heading;
 - the vehicle labels on no object (no one-to-one BEV IoU > 0.25 with a ground-truth vehicle,
   ``bench_retrain.py``'s match) and how many of those overlap a matched label (BEV IoU > 0.1):
@@ -31,20 +32,19 @@ import argparse
 import time
 import typing
 from dataclasses import fields, replace
-from pathlib import Path
 
 import numpy as np
 
+from bench_box_errors import matched_pairs
 from bench_retrain import gt_labels, match_labels
-from fast3d.data import open_dataset
-from fast3d.data.boxes_io import read_sequence_boxes
+from bench_smoothing import add_run_arguments, read_run_inputs
 from fast3d.evaluation import pseudo_label_quality
 from fast3d.evaluation.waymo import STRICT_IOU
 from fast3d.geometry import iou_bev, iou_pairs
 from fast3d.pseudo_labeling.pipeline import PseudoLabelConfig
 from fast3d.refinement import RefinementConfig
 from fast3d.self_training.config import MethodConfig
-from fast3d.self_training.steps import pseudo_labels, read_split_flows
+from fast3d.self_training.steps import pseudo_labels
 
 
 def parse_variant(text: str) -> dict:
@@ -74,20 +74,9 @@ def parse_variant(text: str) -> dict:
 
 def pedestrian_cells(gt_frames, labels) -> list[str]:
     """Median box-axis error (deg) and share at IoU 0.5 as labelled / with the true heading."""
-    gs, ps = [], []
-    for g, lab in zip(gt_frames, labels):
-        gb = g.boxes[g.classes == "Pedestrian"]
-        pb = lab.boxes[lab.classes == "Pedestrian"]
-        if not len(gb) or not len(pb):
-            continue
-        d = np.linalg.norm(gb[:, None, :2] - pb[None, :, :2], axis=-1)
-        j = d.argmin(1)
-        ok = d[np.arange(len(gb)), j] < 1.0
-        gs.append(gb[ok])
-        ps.append(pb[j[ok]])
-    if not gs:
+    G, P = matched_pairs({0: gt_frames}, {0: labels}, "Pedestrian", 1.0, 60.0)
+    if not len(G):
         return ["-"] * 3
-    G, P = np.concatenate(gs), np.concatenate(ps)
     axis = np.abs(np.angle(np.exp(2j * (P[:, 6] - G[:, 6])))) / 2
     Q = P.copy()
     Q[:, 6] = G[:, 6]
@@ -111,25 +100,12 @@ def unmatched_vehicles(gt_frames, labels) -> tuple[int, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
-    ap.add_argument("--head", default="anchor")
-    ap.add_argument("--method", default="fast3d_tightest_tta_merge",
-                    help="method folder under <run>/<head> whose cycle-1 raw detections are used")
-    ap.add_argument("--labels", default="fast3d", choices=("fast3d", "kalman"))
+    add_run_arguments(ap)
     ap.add_argument("--variants", nargs="+", default=["square_classes=", ""])
     args = ap.parse_args()
     variants = [(v, parse_variant(v)) for v in args.variants]
-    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
-    seqs = []
-    for sid in ds.sequence_ids():
-        seq = ds.sequence(sid)
-        frames = [seq.frame(i) for i in range(len(seq))]
-        path = args.run / args.head / args.method / "cycle1" / "labels" / "raw" / f"{sid}.npz"
-        if not path.is_file():
-            raise SystemExit(f"{path}: no cycle-1 raw detections of {args.method!r} in this run")
-        raw = read_sequence_boxes(path)[1]
-        flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
-        seqs.append((frames, raw, flows, gt_labels(frames)))
+    seqs = [(frames, raw, flows, gt_labels(frames))
+            for frames, raw, flows in read_run_inputs(args.run, args.head, args.method)]
     gts = [f.boxes for frames, *_ in seqs for f in frames]
     view = [g for *_, gt in seqs for g in gt]
     print(f"{args.run}, {args.head}/{args.method}, labels {args.labels}: {len(seqs)} sequences, "

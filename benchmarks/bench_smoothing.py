@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -90,24 +89,38 @@ def error_cells(G: np.ndarray, P: np.ndarray, speed: np.ndarray) -> list[str]:
     return cells
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_run_arguments(ap: argparse.ArgumentParser) -> None:
+    """``--run``, ``--head``, ``--method``, ``--labels``: whose stored inputs are re-labelled."""
     ap.add_argument("--run", type=Path, required=True, help="a finished fast3d run folder")
     ap.add_argument("--head", default="anchor")
     ap.add_argument("--method", default="fast3d_tightest_tta_merge",
                     help="method folder under <run>/<head> whose cycle-1 raw detections are used")
     ap.add_argument("--labels", default="fast3d", choices=("fast3d", "kalman"))
-    ap.add_argument("--windows", nargs="+", type=float, default=[0.0, 0.2, 0.5, 0.8, 2.0])
-    args = ap.parse_args()
-    ds = open_dataset(args.run / "data" / "target_train" / "dataset")
-    seqs = []
+
+
+def read_run_inputs(run: Path, head: str, method: str) -> list[tuple[list, list, list]]:
+    """Per target training sequence of a run: its frames, the method's cycle-1 raw detections
+    and the run's ICP flow."""
+    ds = open_dataset(run / "data" / "target_train" / "dataset")
+    out = []
     for sid in ds.sequence_ids():
         seq = ds.sequence(sid)
         frames = [seq.frame(i) for i in range(len(seq))]
-        raw = read_sequence_boxes(args.run / args.head / args.method / "cycle1" / "labels" / "raw"
-                                  / f"{sid}.npz")[1]
-        flows = read_split_flows(args.run / "flow" / "icp" / "flows", seq, frames)
-        seqs.append((frames, raw, flows, vehicle_truth(frames)))
+        path = run / head / method / "cycle1" / "labels" / "raw" / f"{sid}.npz"
+        if not path.is_file():
+            raise SystemExit(f"{path}: no cycle-1 raw detections of {method!r} in this run")
+        raw = read_sequence_boxes(path)[1]
+        out.append((frames, raw, read_split_flows(run / "flow" / "icp" / "flows", seq, frames)))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_run_arguments(ap)
+    ap.add_argument("--windows", nargs="+", type=float, default=[0.0, 0.2, 0.5, 0.8, 2.0])
+    args = ap.parse_args()
+    seqs = [(frames, raw, flows, vehicle_truth(frames))
+            for frames, raw, flows in read_run_inputs(args.run, args.head, args.method)]
     gts = [f.boxes for frames, *_ in seqs for f in frames]
     print(f"{args.run}, {args.head}/{args.method}, labels {args.labels}: {len(seqs)} sequences, "
           f"{len(gts)} frames; strict IoU, +-60 deg, < 75 m\n")
