@@ -62,8 +62,10 @@ def test_notes_name_square_footprints_and_dropped_duplicates():
     text = " ".join(run_notes(cfg, 1.0))
     assert ": FAST3D (Pedestrian), sq (Pedestrian, Cyclist), off (none)." in text
     assert "naive (" not in text  # no tracks, no footprints
-    paper = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, square_classes=())))
+    paper = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement,
+                                                                     square_classes=())))
     assert "square footprint" not in " ".join(run_notes(paper, 1.0))
-    dedup = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement, duplicate_inside=0.5)))
+    dedup = RunConfig(pseudo_labeling=replace(pl, refinement=replace(pl.refinement,
+                                                                     duplicate_inside=0.5)))
     note = [n for n in run_notes(dedup, 1.0) if "larger box of another track" in n]
     assert len(note) == 1 and note[0].endswith(": FAST3D.")

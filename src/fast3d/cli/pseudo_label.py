@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if args.smooth_window is not None:
         cfg = replace(cfg, refinement=replace(cfg.refinement, smooth_window=args.smooth_window))
     if args.square_classes is not None:
-        cfg = replace(cfg, refinement=replace(cfg.refinement, square_classes=tuple(args.square_classes)))
+        square = tuple(args.square_classes)
+        cfg = replace(cfg, refinement=replace(cfg.refinement, square_classes=square))
     # the tightest merge chooses only boxes the pseudo-labels' threshold keeps (with NMS the
     # field keeps its default, as folders written before it record)
     tight = scaling["merge"] == "tightest"

@@ -329,8 +329,8 @@ class RefinementConfig:
                   ("backward_motion_rel_tolerance", self.backward_motion_rel_tolerance >= 0)]
         # class lists: a misspelt name would silently switch a rule off
         checks += [(name, set(getattr(self, name)) <= set(CLASS_NAMES))
-                   for name in ("height_all_classes", "square_classes", "static_classes", "motion_heading_classes",
-                                "height_classes")]
+                   for name in ("height_all_classes", "square_classes", "static_classes",
+                                "motion_heading_classes", "height_classes")]
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"RefinementConfig.{name} has an invalid value {getattr(self, name)!r}")
