@@ -53,7 +53,9 @@ def parse_variant(text: str) -> dict:
     names = {f.name for f in fields(RefinementConfig)}
     out = {}
     for item in filter(None, text.split(",")):
-        key, _, val = item.partition("=")
+        key, eq, val = item.partition("=")
+        if not eq:
+            raise SystemExit(f"--variants {text!r}: {item!r} is not key=value")
         if key not in names:
             raise SystemExit(f"--variants {text!r}: {key!r} is not a RefinementConfig field")
         tp = str(hints[key])
@@ -61,10 +63,11 @@ def parse_variant(text: str) -> dict:
             out[key] = tuple(filter(None, val.split("+")))
         elif val in ("None", "none", "null"):
             out[key] = None
-        elif "float" in tp:
-            out[key] = float(val)
-        elif "int" in tp:
-            out[key] = int(val)
+        elif "float" in tp or "int" in tp:
+            try:
+                out[key] = float(val) if "float" in tp else int(val)
+            except ValueError:
+                raise SystemExit(f"--variants {text!r}: {key} needs a number, got {val!r}") from None
         elif "bool" in tp:
             out[key] = val.lower() in ("1", "true", "yes")
         else:

@@ -51,7 +51,7 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
         notes.append("Each pseudo-label's centre is fitted to its track's detections within a "
                      "time window, not the tracker's state (not in the paper): "
                      + ", ".join(smooth) + ".")
-    square = {name: r.square_classes for name, r in refinements.items()}
+    square = {name: tuple(r.square_classes) for name, r in refinements.items()}
     if any(square.values()):
         what = ("Some classes' pseudo-labels get a square footprint, length and width both their "
                 "mean, as their heading is unreliable (not in the paper): ")
