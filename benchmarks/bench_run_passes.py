@@ -18,6 +18,8 @@ Target labels are used here to *measure*; the pipeline never reads them.
 Usage::
 
     .venv/bin/python benchmarks/bench_run_passes.py --run /tmp/s23/anc --head anchor
+    # each pass's box errors too (session 26), without the merges:
+    .venv/bin/python benchmarks/bench_run_passes.py --run /tmp/s23/anc --head anchor --errors --subsets
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from bench_box_errors import component_errors, matched_pairs, oracle_shares
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes
 from fast3d.detection import TTAConfig, merge_passes, tta_passes
@@ -47,15 +52,40 @@ def quality(labels, gt, classes) -> str:
     return " | ".join(cells)
 
 
+def pass_errors(passes: Path, ds, ids: list[str], classes: list[str], threshold: float) -> None:
+    """Per stored pass and class: the median signed errors of its boxes at >= ``threshold``
+    matched to the ground truth (along / across the true heading, sizes; m) and the share at
+    the strict IoU as detected."""
+    gt = {s: [f.boxes for f in ds.sequence(s)] for s in ids}
+    print("\n| pass | class | matched | along | across | l | w | h | at strict IoU (%) |\n"
+          "|---|---|---|---|---|---|---|---|---|")
+    for d in sorted(p for p in passes.iterdir() if (p / "done.json").is_file()):
+        pred = {s: [b.select(b.scores >= threshold) for b in
+                    read_sequence_boxes(d / "detections" / f"{s}.npz")[1]] for s in ids}
+        for cls in classes:
+            G, P = matched_pairs(gt, pred, cls, 1.0 if cls == "Pedestrian" else 2.0, 60.0)
+            if not len(G):
+                continue
+            e = component_errors(G, P)
+            share = oracle_shares(G, P, STRICT_IOU[cls])["as detected"]
+            print(f"| {d.name} | {cls} | {len(G)} | " + " | ".join(
+                f"{np.median(e[k]):+.3f}" for k in ("along", "across", "l", "w", "h"))
+                + f" | {share:.1f} |")
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="a fast3d run folder")
     ap.add_argument("--head", default="center")
     ap.add_argument("--classes", nargs="+", default=["Vehicle", "Pedestrian"])
-    ap.add_argument("--subsets", nargs="+", default=["0.8,1.0,1.2", "0.8,1.0", "0.8", "1.0"],
+    ap.add_argument("--subsets", nargs="*", default=["0.8,1.0,1.2", "0.8,1.0", "0.8", "1.0"],
                     help="comma-separated scale sets to merge (uniform scaling)")
     ap.add_argument("--merges", nargs="+", default=["nms", "tightest"], choices=("nms", "tightest"))
     ap.add_argument("--threshold", type=float, default=0.8)
+    ap.add_argument("--errors", action="store_true",
+                    help="also each pass's matched boxes' median signed errors per class "
+                         "(bench_box_errors.component_errors; nearest within 2 m, pedestrians 1 m)")
     args = ap.parse_args()
     passes = args.run / args.head / "so" / "passes"
     if not passes.is_dir():
@@ -74,6 +104,8 @@ def main() -> None:
     for d in sorted(p for p in passes.iterdir() if (p / "done.json").is_file()):
         boxes = [b.select(b.scores >= args.threshold) for per in read(d.name) for b in per]
         print(f"| pass {d.name} | {quality(boxes, gt, args.classes)} |")
+    if args.errors:
+        pass_errors(passes, ds, ids, args.classes, args.threshold)
     for sub in args.subsets:
         for merge in args.merges:
             cfg = TTAConfig(scales=tuple(float(x) for x in sub.split(",")),
