@@ -51,6 +51,29 @@ def test_encoder_scatter_shape_and_max_pool():
     assert torch.all(bev[1] == 0)
 
 
+def test_encoder_canvas_matches_the_channels_last_scatter_and_its_gradient():
+    """Each pillar's pooled feature lands at (b, :, iy, ix) of every cloud, as a (B*ny*nx, C)
+    scatter permuted to (B, C, ny, nx) would put it, and the gradient reaches the same pillars."""
+    torch.manual_seed(0)
+    enc = PillarEncoder(GRID, 5).train()
+    a = np.array([[0.2, 0.2, 0.0], [0.6, 0.4, 1.0], [1.7, 1.1, 0.3]], np.float32)
+    b = np.array([[1.3, 0.5, 0.2], [0.2, 0.2, -0.4]], np.float32)
+    pillars = pillarize([a, b], GRID)
+    bev = enc(pillars)
+    ny, nx = GRID.shape
+    x = torch.relu(enc.norm(enc.linear(pillars.features)))
+    pooled = x.new_zeros(len(pillars.pillar_flat), 5).index_reduce(
+        0, pillars.point_pillar, x, "amax", include_self=True)
+    ref = x.new_zeros(2 * ny * nx, 5).index_put((pillars.pillar_flat,), pooled)
+    ref = ref.view(2, ny, nx, 5).permute(0, 3, 1, 2)
+    assert torch.equal(bev, ref)
+    assert {tuple(v) for v in (bev.abs().sum(1) > 0).nonzero().tolist()} == {
+        (int(f) // (ny * nx), int(f) % (ny * nx) // nx, int(f) % nx) for f in pillars.pillar_flat}
+    w = torch.rand(bev.shape)
+    g1, = torch.autograd.grad((bev * w).sum(), enc.linear.weight)
+    g2, = torch.autograd.grad((ref * w).sum(), enc.linear.weight)
+    assert torch.equal(g1, g2) and g1.abs().sum() > 0
+
 def test_ground_height_map_known_values():
     from fast3d.detection.voxelize import ground_height_map
     grid = GridConfig(pillar_size=1.0, x_range=(0.0, 8.0), y_range=(-4.0, 4.0))

@@ -3,7 +3,7 @@
 Each point's decorated feature goes through a shared linear layer + batch norm + ReLU; a
 ``index_reduce(amax)`` pools the points of each pillar (10x faster than ``scatter_reduce`` on a
 CPU, measured: 11 ms vs 104 ms for 25k points, 32 channels); ``index_put_`` places the pillar features
-on a dense ``(B, C, ny, nx)`` bird's-eye-view canvas for the 2-D backbone.
+on a dense ``(B, C, ny, nx)`` bird's-eye-view canvas for the 2-D backbone, written in that layout.
 """
 
 from __future__ import annotations
@@ -44,6 +44,11 @@ class PillarEncoder(nn.Module):
             warnings.simplefilter("ignore", UserWarning)
             pooled = x.new_zeros(n_p, c).index_reduce(0, pillars.point_pillar, x, "amax",
                                                       include_self=True)  # (P, C)
-        canvas = x.new_zeros(b * ny * nx, c)
-        canvas = canvas.index_put((pillars.pillar_flat,), pooled)  # (B*ny*nx, C)
-        return canvas.view(b, ny, nx, c).permute(0, 3, 1, 2).contiguous()
+        # written straight into the (B, C, ny*nx) layout the backbone reads: the same values as
+        # filling (B*ny*nx, C) and permuting, without the dense transposed copy (and its
+        # gradient's) of the whole canvas; measured on the quick grid, 4 clouds, one thread:
+        # 23 against 62 ms per forward + backward (benchmarks/results/detection.md, session 27)
+        cells = ny * nx
+        canvas = x.new_zeros(b, c, cells)
+        canvas[pillars.pillar_flat // cells, :, pillars.pillar_flat % cells] = pooled
+        return canvas.view(b, c, ny, nx)
