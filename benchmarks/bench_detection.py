@@ -67,10 +67,12 @@ def _check_size(path: Path, seqs: int, frames: int, seed: int) -> None:
                          "(use another --work: its runs/ were trained on that data)")
 
 
-def simulate(work: Path) -> dict[str, Path]:
+def simulate(work: Path, splits=tuple(SPLITS)) -> dict[str, Path]:
+    """The benchmark's datasets ``splits`` under ``work``, simulated where absent."""
     from fast3d.simulator import simulate_dataset
     out = {}
-    for (preset, split), (seqs, frames, seed) in SPLITS.items():
+    for preset, split in splits:
+        seqs, frames, seed = SPLITS[preset, split]
         path = work / f"{preset}-{split}"
         if not (path / "dataset.json").is_file():
             simulate_dataset(preset, path, sequences=seqs, frames=frames, seed=seed)
@@ -209,7 +211,7 @@ def main() -> None:
                     help="only the speed table (1 and 2 threads), on kitti-like train frames")
     args = ap.parse_args()
     if args.speed_only:
-        data = simulate(args.work)
+        data = simulate(args.work, [("kitti-like", "train")])  # the only split it reads
         rows = speed(data["kitti-like-train"], args.preset, args.heads, [1, 2], args.device,
                      args.work)
         print("| head | threads | train frames/s | train CPU s/frame | infer s/frame | "
