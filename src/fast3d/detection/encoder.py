@@ -46,8 +46,8 @@ class PillarEncoder(nn.Module):
                                                       include_self=True)  # (P, C)
         # written straight into the (B, C, ny*nx) layout the backbone reads: the same values as
         # filling (B*ny*nx, C) and permuting, without the dense transposed copy (and its
-        # gradient's) of the whole canvas; measured on the quick grid, 4 clouds, one thread:
-        # 23 against 62 ms per forward + backward (benchmarks/results/detection.md, session 27)
+        # gradient's) of the whole canvas. Measured (benchmarks/bench_train_step.py, quick
+        # preset, 4 frames): 0-5 % of a training step's forward + backward, identical losses
         cells = ny * nx
         canvas = x.new_zeros(b, c, cells)
         canvas[pillars.pillar_flat // cells, :, pillars.pillar_flat % cells] = pooled
