@@ -16,6 +16,39 @@ def test_inside_any_matches_geometry():
     assert (inside_any(frame.xyz, boxes.boxes) == ref).mean() > 0.999
 
 
+def _broadcast_inside_any(points, boxes):
+    """The NumPy ``(N, K, 3)`` float32 version ``inside_any`` replaced (reference)."""
+    d = points[:, None, :3] - boxes[None, :, :3].astype(np.float32)
+    c, s = np.cos(boxes[:, 6]).astype(np.float32), np.sin(boxes[:, 6]).astype(np.float32)
+    lx = d[..., 0] * c + d[..., 1] * s
+    ly = -d[..., 0] * s + d[..., 1] * c
+    half = (boxes[:, 3:6] / 2).astype(np.float32)
+    return ((np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1])
+            & (np.abs(d[..., 2]) <= half[:, 2])).any(1)
+
+
+def test_inside_any_decides_every_point_as_the_float32_broadcast_did():
+    rng = np.random.default_rng(7)
+    for k in (1, 3, 25):
+        boxes = np.column_stack([rng.uniform(0, 20, k), rng.uniform(-10, 10, k),
+                                 rng.uniform(-2, 0, k), rng.uniform(0.3, 5, k),
+                                 rng.uniform(0.3, 2, k), rng.uniform(1, 2, k),
+                                 rng.uniform(-np.pi, np.pi, k)])
+        pts = np.column_stack([rng.uniform(-1, 21, 4000), rng.uniform(-11, 11, 4000),
+                               rng.uniform(-3, 1, 4000)]).astype(np.float32)
+        # points on the faces and corners of axis-aligned boxes, where rounding decides
+        boxes[0, 6] = 0.0
+        face = boxes[0, :3] + np.array([[0.5, 0, 0], [0, -0.5, 0], [0, 0, 0.5], [0.5, 0.5, -0.5]]) \
+            * boxes[0, 3:6]
+        near = boxes[0, :3] + 0.49 * (face - boxes[0, :3]) / 0.5  # just inside those faces
+        pts = np.concatenate([pts, face, near, [[np.nan, 0, 0]]]).astype(np.float32)
+        got = inside_any(pts, boxes)
+        assert got.dtype == bool and got.shape == (len(pts),)
+        assert np.array_equal(got, _broadcast_inside_any(pts, boxes))
+        assert got[-5:-1].all() and not got[-1]  # (the faces themselves: as rounded)
+    assert not inside_any(pts[:0], boxes).size and not inside_any(pts, boxes[:0]).any()
+
+
 def test_global_augment_keeps_points_in_their_boxes():
     (frame, boxes), = make_samples(1, seed=1)
     before = count_points_in_boxes(frame.xyz, boxes.boxes)

@@ -98,3 +98,61 @@ def test_sequence_flow_forward_backward_and_progress():
         list(estimate_sequence_flow(_Seq(5), make_estimator("zero"), indices=[4]))
     with pytest.raises(ConfigError):
         list(estimate_sequence_flow(_Seq(5), make_estimator("zero"), direction="up"))
+
+
+class _MovingSeq(Sequence):
+    """A static street of points and a car-sized block driving through it; frame ``bad`` is
+    unreadable (picklable, for worker processes)."""
+
+    def __init__(self, sid, n, bad=None):
+        self.sequence_id, self.n, self.bad = sid, n, bad
+        rng = np.random.default_rng(len(sid))
+        self.world = np.concatenate([rng.uniform([-20, -10, -1.7], [20, 10, 1], (3000, 3)),
+                                     rng.uniform([-2, -0.8, -1.5], [2, 0.8, 0], (600, 3))])
+
+    def __len__(self):
+        return self.n
+
+    def frame(self, i):
+        if i == self.bad:
+            raise DataError(f"/data/{self.sequence_id}/{i:06d}.npz", "not a zip file")
+        pts = self.world.copy()
+        pts[3000:, 0] += 1.2 * i                  # 12 m/s at 10 Hz
+        pose = np.eye(4)
+        pose[0, 3] = 0.3 * i
+        return Frame((pts - pose[:3, 3]).astype(np.float32), pose, 0.1 * i, self.sequence_id, i)
+
+
+def _folder_bytes(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*.npz"))}
+
+
+@pytest.mark.parametrize("name", ["icp", "nn"])
+def test_write_flows_in_processes_writes_the_same_bytes_as_one(tmp_path, name):
+    from fast3d.flow.interface import write_flows
+    jobs = [(_MovingSeq("a", 6), "forward", [0, 1, 2, 3, 4]),
+            (_MovingSeq("b", 4), "backward", [1, 2, 3]), (_MovingSeq("c", 3), "forward", [])]
+    ticks = {1: [], 2: []}
+    for w in (1, 2):
+        n = write_flows(open_flow_folder(tmp_path / str(w)), jobs, make_estimator(name), w,
+                        ticks[w].append)
+        assert n == 8 and sum(ticks[w]) == 8
+    one, two = _folder_bytes(tmp_path / "1"), _folder_bytes(tmp_path / "2")
+    assert len(one) == 8 and one == two
+    assert len(ticks[2]) >= 2                         # it was split across the workers
+    moving = read_flow(tmp_path / "2" / "a" / "000002.npz")
+    if name == "icp":                                 # real work was done: the block moves
+        assert np.abs(moving.flow[3000:, 0]).mean() > 0.5 * np.abs(moving.flow[:3000, 0]).mean() + 0.5
+
+
+def test_write_flows_worker_error_names_the_frame_and_keeps_what_was_written(tmp_path):
+    from fast3d.flow.interface import write_flows
+    folder = open_flow_folder(tmp_path)
+    jobs = [(_MovingSeq("good", 4), "forward", [0, 1, 2]),
+            (_MovingSeq("bad", 4, bad=2), "forward", [0, 1, 2])]
+    with pytest.raises(DataError, match=r"/data/bad/000002.npz: not a zip file"):
+        write_flows(folder, jobs, make_estimator("nn"), workers=2)
+    assert folder.frame_indices("good") == [0, 1, 2]
+    assert folder.frame_indices("bad") == [0]          # frame 0 -> 1 was done before the error
+    with pytest.raises(ConfigError, match="workers must be >= 1"):
+        write_flows(folder, jobs, make_estimator("nn"), workers=0)

@@ -9,7 +9,7 @@ def test_notes_name_the_cycles_and_per_method_settings():
                     methods=(FAST3D, MethodConfig("FAST3D xy", tta_vertical=False, max_cycles=1),
                              MethodConfig("no TTA", tta=False, tta_vertical=False)))
     text = " ".join(run_notes(cfg, 60.0))
-    assert "at most 1 cycle;" in text
+    assert "one cycle (max_cycles 1;" in text and "agree at F1" not in text
     assert "Most cycles set per method: FAST3D xy: 1." in text
     assert "x and y only" in text and "FAST3D xy." in text  # the one-scale row is not named
     assert "no TTA" not in text.split("x and y only")[1]

@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write backward flow (frame i towards i - 1) to "
                              "<out>/<sequence>/backward/")
     parser.add_argument("--workers", type=int, default=1, help="KD-tree query threads")
+    parser.add_argument("--processes", type=int, default=1,
+                        help="frames estimated in parallel processes (one core each; the same "
+                             "files as one process; default 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ..data import open_dataset
     from ..errors import ConfigError
-    from ..flow import config_to_dict, estimate_sequence_flow, make_estimator, open_flow_folder
+    from ..flow import config_to_dict, make_estimator, open_flow_folder
+    from ..flow.interface import write_flows
     from ..flow.io import write_config
 
     ds = open_dataset(args.data, args.format)
@@ -75,9 +79,6 @@ def run(args: argparse.Namespace) -> int:
     total = sum(len(m) for _, _, m in todo)
     done_before = sum(len(range(0, len(ds.sequence(s)) - 1)) for s in ids) * len(directions) - total
     with tqdm(total=total, unit="frame", desc="flow", disable=args.no_progress) as bar:
-        for seq, d, missing in todo:
-            flows = estimate_sequence_flow(seq, estimator, bar.update, missing, d)
-            for k, flow in enumerate(flows):
-                folder.write(seq.sequence_id, missing[k], flow, d)
+        write_flows(folder, todo, estimator, args.processes, bar.update)
     print(f"flow: {total} frames written, {done_before} already present -> {folder.root}")
     return 0

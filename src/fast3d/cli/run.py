@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="run folder (default: runs/<preset>); an "
                         "existing one is resumed where it stopped")
     add_torch_arguments(parser)
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes for the simulation and the scene flow (the same files "
+                             "as one process; default: the config's 'workers', 0 = one per core)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars (log lines only)")
 
 
@@ -35,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
     if args.config:
         cfg = load_preset_file(args.config, RunConfig, PRESETS, args.preset)
     cfg = replace(cfg, device=args.device)
+    if args.workers is not None:
+        cfg = replace(cfg, workers=args.workers)
     out = Path(args.out) if args.out else Path("runs") / args.preset
     report = run_main(cfg, out, log=lambda m: print(m, flush=True), progress=not args.quiet)
     print(f"report written to {report}")

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Callable, Union
 
+import numba as nb
 import numpy as np
 
 from ..geometry import point_indices_in_boxes, wrap_yaw
@@ -174,15 +175,39 @@ def _standup_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             & (np.abs(a[:, None, 1] - b[None, :, 1]) < ahy[:, None] + bhy[None]))  # (N, M)
 
 
+@nb.njit(cache=True)
+def _inside_any_kernel(pts, centre, cos, sin, half, out):  # pragma: no cover - numba
+    for i in range(pts.shape[0]):
+        for j in range(centre.shape[0]):
+            dz = pts[i, 2] - centre[j, 2]
+            if not abs(dz) <= half[j, 2]:
+                continue
+            dx = pts[i, 0] - centre[j, 0]
+            dy = pts[i, 1] - centre[j, 1]
+            if not abs(dx * cos[j] + dy * sin[j]) <= half[j, 0]:
+                continue
+            if not abs(-dx * sin[j] + dy * cos[j]) <= half[j, 1]:
+                continue
+            out[i] = True
+            break
+
+
 def inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """``bool (N,)`` points inside any of ``boxes (K, 7)`` (vectorised; K small)."""
-    d = points[:, None, :3] - boxes[None, :, :3].astype(np.float32)  # (N, K, 3)
-    c, s = np.cos(boxes[:, 6]).astype(np.float32), np.sin(boxes[:, 6]).astype(np.float32)
-    lx = d[..., 0] * c + d[..., 1] * s
-    ly = -d[..., 0] * s + d[..., 1] * c
-    half = (boxes[:, 3:6] / 2).astype(np.float32)
-    return ((np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1])
-            & (np.abs(d[..., 2]) <= half[:, 2])).any(1)
+    """``bool (N,)`` points inside any of ``boxes (K, 7)`` (closed boxes; NaN is outside).
+
+    The arithmetic is float32, as the points are: the offsets, the box-frame coordinates and
+    the half extents are float32 operations in this order (a point on a face is decided the
+    same way every time; a numba loop that stops at the first box, where the broadcast
+    ``(N, K, 3)`` NumPy version it replaced, bit for bit the same decisions, cost 20 times as
+    much: ``benchmarks/bench_train_step.py --augment``)."""
+    out = np.zeros(points.shape[0], np.bool_)
+    if points.shape[0] == 0 or boxes.shape[0] == 0:
+        return out
+    _inside_any_kernel(np.ascontiguousarray(points[:, :3], dtype=np.float32),
+                       np.ascontiguousarray(boxes[:, :3], dtype=np.float32),
+                       np.cos(boxes[:, 6]).astype(np.float32), np.sin(boxes[:, 6]).astype(np.float32),
+                       np.ascontiguousarray(boxes[:, 3:6] / 2, dtype=np.float32), out)
+    return out
 
 
 def gt_sample(cloud: np.ndarray, boxes: Boxes, db: GTDatabase, classes: tuple[str, ...],

@@ -55,6 +55,11 @@ class _PreparedCache:
                 self._items.popitem(last=False)
         return hit
 
+    def __getstate__(self) -> dict:
+        # an estimator sent to a worker process (fast3d.flow.interface.write_flows) goes
+        # without the frames it has prepared
+        return {**self.__dict__, "_items": OrderedDict()}
+
 
 class ICPFlowEstimator:
     """Default estimator: rigid motion of clustered objects (ICP-Flow, CVPR 2024)."""

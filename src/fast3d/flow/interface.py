@@ -95,3 +95,83 @@ def estimate_sequence_flow(sequence: Sequence, estimator: FlowEstimator,
         if progress is not None:
             progress(1)
         yield flow
+
+
+#: most consecutive frame pairs one worker process estimates per task (a task reloads and
+#: re-prepares the first frame of its pair run: 1 in 16 extra, and what is in flight stays small)
+PIECE_FRAMES = 16
+
+
+def _pieces(jobs: list[tuple[Sequence, str, list[int]]], workers: int):
+    """``jobs`` cut into runs of at most :data:`PIECE_FRAMES` pairs, and into at least
+    ``workers`` pieces where there are enough pairs."""
+    total = sum(len(idx) for _, _, idx in jobs)
+    size = max(1, min(PIECE_FRAMES, -(-total // max(1, workers))))
+    for seq, direction, idx in jobs:
+        for k in range(0, len(idx), size):
+            yield seq, direction, list(idx[k:k + size])
+
+
+_WORKER: dict = {}
+
+
+def _init_flow_worker(estimator: FlowEstimator, root: str) -> None:
+    """One core per worker process: numba's thread pool would only fight the other workers."""
+    import numba
+    numba.set_num_threads(1)
+    from .io import open_flow_folder
+    _WORKER.update(estimator=estimator, folder=open_flow_folder(root))
+
+
+def _write_piece(seq: Sequence, direction: str, indices: list[int]) -> int:
+    est, folder = _WORKER["estimator"], _WORKER["folder"]
+    for i, flow in zip(indices, estimate_sequence_flow(seq, est, indices=indices,
+                                                       direction=direction)):
+        folder.write(seq.sequence_id, i, flow, direction)
+    return len(indices)
+
+
+def write_flows(folder, jobs: Iterable[tuple[Sequence, str, list[int]]],
+                estimator: FlowEstimator, workers: int = 1,
+                progress: Callable[[int], object] | None = None) -> int:
+    """Estimate the flows of ``jobs`` (``(sequence, direction, frame indices)``) into a flow
+    folder (:class:`~fast3d.flow.io.FlowFolder`), each frame written atomically as it is done.
+
+    ``workers > 1`` runs that many processes (started by a fork server or spawned, each with one
+    numba thread) on pieces of consecutive frames. Every built-in estimator draws its random
+    numbers per frame, so the files are the same bytes as with one process (checked by the
+    tests); a plugged-in estimator must be picklable and a function of its frame pair to be
+    run so. An error in a worker (a corrupt frame) reaches the caller as itself; the frames
+    written until then stay. ``progress(n)`` is called as frames are done. Returns the number of
+    frames written.
+    """
+    jobs = [(seq, d, list(idx)) for seq, d, idx in jobs if len(idx)]
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    pieces = list(_pieces(jobs, workers)) if workers > 1 else []
+    if len(pieces) < 2:
+        done = 0
+        for seq, d, idx in jobs:
+            for i, flow in zip(idx, estimate_sequence_flow(seq, estimator, progress, idx, d)):
+                folder.write(seq.sequence_id, i, flow, d)
+                done += 1
+        return done
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    done = 0
+    with ProcessPoolExecutor(max_workers=min(workers, len(pieces)), mp_context=mp.get_context(method),
+                             initializer=_init_flow_worker,
+                             initargs=(estimator, str(folder.root))) as ex:
+        futs = [ex.submit(_write_piece, *p) for p in pieces]
+        try:
+            for f in as_completed(futs):
+                n = f.result()
+                done += n
+                if progress is not None:
+                    progress(n)
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+    return done

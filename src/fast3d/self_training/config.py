@@ -310,6 +310,10 @@ class RunConfig:
     """frames drawn in the BEV picture of pseudo-labels vs ground truth (count)"""
     device: str = "auto"
     """torch device for training and detection (``auto``: CUDA if present)"""
+    workers: int = 0
+    """processes for the stages that split into independent pieces, the simulation (sequences)
+    and the scene flow (frames); each piece gives the same bytes whichever process makes it, so
+    this, like ``device``, may differ on resume (``0``: one per CPU core)"""
     seed: int = 0
     """seed of training and shuffling"""
 
@@ -319,6 +323,8 @@ class RunConfig:
         names = [m.name for m in self.methods]
         if len(set(names)) != len(names):
             raise ConfigError(f"run: method names must be unique, got {names}")
+        if self.workers < 0:
+            raise ConfigError(f"run: workers must be >= 0 (0: one per core), got {self.workers}")
         for h in self.detector_heads:
             if h not in ("center", "anchor"):
                 raise ConfigError(f"run: unknown detector head {h!r} (center, anchor)")
@@ -342,12 +348,17 @@ class RunConfig:
 def _quick() -> RunConfig:
     # sized for <= 15 min on 2 CPU cores (measured: benchmarks/results/run.md). The source
     # model sees 32 short source sequences (varied scenes, 2,560 frame-steps of the detection
-    # `quick` preset), FAST3D pseudo-labels 4 x 20 unlabelled target frames for 2 cycles, and FS
-    # gets 1,600 frame-steps on their ground truth
+    # `quick` preset), FAST3D pseudo-labels 4 x 20 unlabelled target frames for one cycle, and
+    # FS gets 1,600 frame-steps on their ground truth
+    # (one cycle: at this scale the second cycle lowered every class at both IoU sets in both
+    # runs that trained it, sessions 21 and 27: Vehicle AP_3D@0.7 32.7 -> 31.7 and 33.5 -> 27.9,
+    # Pedestrian @0.5 6.3 -> 0.2 and 12.3 -> 0.5, Cyclist @0.5 51.1 -> 0.0 and 50.3 -> 0.0; its
+    # 80 target frames re-train a model that keeps two thirds of the labels, 839 -> 537. The
+    # `full` preset's 480 frames keep the paper's 2-3 cycles, Sec. 4.1)
     sim = SimulationConfig(source_train_sequences=32, source_val_sequences=1,
                            target_train_sequences=4, target_val_sequences=2, frames=20,
                            source_frames=8)
-    st = SelfTrainingConfig(max_cycles=2)
+    st = SelfTrainingConfig(max_cycles=1)
     return RunConfig(preset="quick", simulation=sim, detector_preset="quick", source_epochs=10,
                      fully_supervised_epochs=20, self_training=st, methods=(FAST3D,))
 

@@ -26,6 +26,7 @@ Target labels are read only by the ``eval`` stages and the report's pseudo-label
 from __future__ import annotations
 
 import functools
+import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -132,7 +133,7 @@ def _require() -> None:
 
 
 def _simulate(preset: str, out: Path, sequences: int, frames: int, seed: int,
-              progress: bool = True) -> Path:
+              progress: bool = True, workers: int = 1) -> Path:
     """Simulate a split (the simulator keeps the frames of an interrupted call and resumes)."""
     from tqdm import tqdm
 
@@ -140,7 +141,7 @@ def _simulate(preset: str, out: Path, sequences: int, frames: int, seed: int,
     with tqdm(total=sequences * frames, desc=f"simulate {out.parent.name}", unit="frame",
               leave=False, disable=not progress) as bar:
         return Path(simulate_dataset(preset, out, sequences=sequences, frames=frames, seed=seed,
-                                     progress=bar.update))
+                                     progress=bar.update, workers=workers))
 
 
 def _open(path: Path):
@@ -161,6 +162,7 @@ class Run:
         self.log = lambda m: log(f"{time.strftime('%H:%M:%S')} {m}")
         self.store = StageStore(self.out, self.log)
         self._datasets: dict = {}
+        self.workers = cfg.workers or os.cpu_count() or 1
 
     # ------------------------------------------------------------------ data
     def split(self, name: str):
@@ -187,7 +189,7 @@ class Run:
 
             def work(d: Path, name=name, preset=preset, k=k, frames=frames):
                 path = _simulate(preset, d / "dataset", counts[name], frames,
-                                 sim.seed * 100 + k, self.progress)
+                                 sim.seed * 100 + k, self.progress, self.workers)
                 return {"path": str(path.relative_to(self.out)), "sequences": counts[name],
                         "frames": frames, "preset": preset}
             self.store.run(f"data/{name}", work)
@@ -324,7 +326,8 @@ class Run:
         from ..flow.interface import make_estimator
         name = f"flow/{estimator}"
         self.store.run(name, lambda d: S.flow_split(make_estimator(estimator), self.split("target_train"),
-                                                    d / "flows", self.progress, name=estimator))
+                                                    d / "flows", self.progress, name=estimator,
+                                                    workers=self.workers))
         return self.out / name / "flows"
 
     def labels_stage(self, name: str, det_dir: Path, method: MethodConfig):
@@ -485,8 +488,9 @@ def run_main(cfg: RunConfig, out: str | Path, log: Callable[[str], None] = print
     _require()
     t0 = time.perf_counter()
     run = Run(cfg, Path(out), log, progress)
-    # where it runs does not change what it computes: the device may differ on resume
-    extended = run.store.check_config(config_to_dict(cfg), ignore=("device",), extends=EXTENDS)
+    # where it runs does not change what it computes: the device and the number of
+    # processes may differ on resume
+    extended = run.store.check_config(config_to_dict(cfg), ignore=("device", "workers"), extends=EXTENDS)
     if extended:
         run.log(f"the run folder's config differs in {extended} only by additions (methods, "
                 f"rows, or settings added since that keep what it did): finished stages are kept")

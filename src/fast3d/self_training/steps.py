@@ -123,24 +123,24 @@ def refit_calibration(raw: list[Boxes], labels: list[Boxes], inherited, fov_deg:
 
 # ----------------------------------------------------------------------------- flow
 def flow_split(estimator, sequences, out_dir: Path, progress: bool = True,
-               name: str | None = None) -> dict:
+               name: str | None = None, workers: int = 1) -> dict:
     """Forward scene flow of every frame towards the next, written as a flow folder
     (:mod:`fast3d.flow.io`: the format ``fast3d flow`` writes and ``fast3d pseudo-label --flow``
-    reads); frames already written are skipped, so a killed stage resumes."""
-    from ..flow.interface import estimate_sequence_flow
+    reads) by ``workers`` processes (:func:`fast3d.flow.interface.write_flows`: the same files
+    as one); frames already written are skipped, so a killed stage resumes."""
+    from tqdm import tqdm
+
+    from ..flow.interface import write_flows
     from ..flow.io import open_flow_folder, write_config
     folder = open_flow_folder(out_dir)
     if name is not None:
         write_config(folder.root, {"estimator": name})
-    frames_done = 0
-    with _bar(f"flow {Path(out_dir).name}", len(sequences), progress) as bar:
-        for seq in sequences:
-            todo = [i for i in range(len(seq) - 1) if not folder.has(seq.sequence_id, i)]
-            for i, flow in zip(todo, estimate_sequence_flow(seq, estimator, indices=todo)):
-                folder.write(seq.sequence_id, i, flow)
-            frames_done += len(seq)
-            bar.update(1)
-    return {"sequences": len(sequences), "frames": frames_done}
+    jobs = [(seq, "forward", [i for i in range(len(seq) - 1) if not folder.has(seq.sequence_id, i)])
+            for seq in sequences]
+    with tqdm(total=sum(len(j[2]) for j in jobs), desc=f"flow {Path(out_dir).name}", unit="frame",
+              leave=False, disable=not progress) as bar:
+        write_flows(folder, jobs, estimator, workers, bar.update)
+    return {"sequences": len(sequences), "frames": sum(len(seq) for seq in sequences)}
 
 
 def read_split_flows(out_dir: Path, seq, frames: list[Frame]) -> list[Flow | None]:

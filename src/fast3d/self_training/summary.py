@@ -16,10 +16,11 @@ def run_notes(cfg: RunConfig, seconds: float) -> list[str]:
              f"training, {sim.target_val_sequences} held-out validation sequences), "
              f"{sim.frames} frames each.",
              f"Self-training: {st.epochs_per_cycle} epochs per cycle at learning rate {st.lr} "
-             f"(the detection package's AdamW with a one-cycle schedule peaking there), at most "
-             f"{st.max_cycles} cycle{'s' if st.max_cycles != 1 else ''}; stop when consecutive "
-             f"cycles' pseudo-labels agree at F1 >= "
-             f"{st.converged_agreement} (label-free rule; the paper only says 'until convergence').",
+             f"(the detection package's AdamW with a one-cycle schedule peaking there), "
+             + (f"at most {st.max_cycles} cycles; stop when consecutive cycles' pseudo-labels "
+                f"agree at F1 >= {st.converged_agreement} (label-free rule; the paper only says "
+                "'until convergence')." if st.max_cycles > 1 else
+                "one cycle (max_cycles 1; the paper trains until convergence, 2-3 cycles)."),
              "Pseudo-label precision / recall use the target training ground truth, for this "
              "report only; the pipeline never reads target labels."]
     own = [f"{m.name}: {m.epochs_per_cycle}" for m in cfg.methods if m.epochs_per_cycle]
