@@ -10,8 +10,14 @@ Goals measured:
 3. <= 1 s per frame pair of ~150,000 points end to end (both frames' ground removal included,
    nothing cached), 2 cores. Wall time and process CPU time are both reported, with the load.
 
+4. (``--processes 1 2``, instead of 1-3) throughput of the flow of whole sequences
+   (:func:`fast3d.flow.interface.write_flows`, the ``fast3d run`` flow stage) in that many
+   worker processes: ``--sequences`` x ``--frames`` simulated frames written to a flow folder
+   with each count, the files checked to be the same bytes.
+
 Usage: ``.venv/bin/python benchmarks/bench_flow.py [--sequences 6] [--frames 3] [--workers 1]
-[--timing-workers 1 2]``
+[--timing-workers 1 2]``; ``.venv/bin/python benchmarks/bench_flow.py --sequences 4 --frames 20
+--processes 1 2`` (the ``quick`` run's target training split)
 """
 
 from __future__ import annotations
@@ -147,6 +153,39 @@ def timing(frames, repeats: int, workers: int):
     return best
 
 
+def throughput(args) -> None:
+    """Frames per second of the flow of whole sequences with each of ``args.processes``."""
+    import tempfile
+
+    from fast3d.data import open_dataset
+    from fast3d.flow import open_flow_folder
+    from fast3d.flow.interface import write_flows
+    from fast3d.simulator import simulate_dataset
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = open_dataset(simulate_dataset(args.preset, Path(tmp) / "data", args.sequences,
+                                           args.frames, args.seed, workers=os.cpu_count() or 1))
+        seqs = [ds.sequence(s) for s in ds.sequence_ids()]
+        jobs = [(q, "forward", list(range(len(q) - 1))) for q in seqs]
+        pairs = sum(len(j[2]) for j in jobs)
+        print(f"### Flow of {len(seqs)} {args.preset} sequences x {args.frames} frames "
+              f"({pairs} pairs), default icp, workers={args.workers}\n")
+        print("| processes | wall s | pairs / s | load before |")
+        print("|---|---|---|---|")
+        files = {}
+        for n in args.processes:
+            out = Path(tmp) / f"flow{n}"
+            load = os.getloadavg()[0]
+            t = time.perf_counter()
+            write_flows(open_flow_folder(out), jobs, make_estimator("icp", workers=args.workers), n)
+            wall = time.perf_counter() - t
+            files[n] = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*.npz"))}
+            print(f"| {n} | {wall:.1f} | {pairs / wall:.2f} | {load:.1f} |")
+        same = all(f == files[args.processes[0]] for f in files.values())
+        print(f"\nflow files the same bytes for every process count: {same}")
+        if not same:
+            raise SystemExit("the flow files differ between process counts")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="waymo-like")
@@ -159,7 +198,12 @@ def main() -> None:
                     help="ablation: one icp row per ICPFlowConfig.spatial_targets value")
     ap.add_argument("--timing-workers", type=int, nargs="+", default=[1],
                     help="KD-tree query threads of the timing runs (one line each)")
+    ap.add_argument("--processes", type=int, nargs="+",
+                    help="time the flow of whole sequences with these worker-process counts "
+                         "instead (goal 4)")
     args = ap.parse_args()
+    if args.processes:
+        return throughput(args)
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True, cwd=Path(__file__).resolve().parents[1]).stdout.strip()

@@ -188,8 +188,12 @@ class Run:
                 frames = sim.source_frames
 
             def work(d: Path, name=name, preset=preset, k=k, frames=frames):
+                # (a worker process costs about 2 s to start, imports and compiled kernels:
+                # measured in session 28, the 2 target validation sequences took 5.0 s in two
+                # processes and 3.2 s in one; the 32 source sequences 16.6 s against 29.0 s)
+                workers = self.workers if counts[name] >= 4 * self.workers else 1
                 path = _simulate(preset, d / "dataset", counts[name], frames,
-                                 sim.seed * 100 + k, self.progress, self.workers)
+                                 sim.seed * 100 + k, self.progress, workers)
                 return {"path": str(path.relative_to(self.out)), "sequences": counts[name],
                         "frames": frames, "preset": preset}
             self.store.run(f"data/{name}", work)
