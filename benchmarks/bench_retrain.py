@@ -16,8 +16,9 @@ training frames, once per ``--labels`` entry:
   splits the gap to the ceiling into false positives, box errors and missed objects;
 - ``METHOD_gt-COMPONENT-CLASS`` (e.g. ``fast3d_gt-w-Pedestrian``, ``fast3d_gt-xy-Vehicle``): the
   method's labels with one box component of its ``CLASS`` labels on an object copied from that
-  object's ground truth (``bench_box_errors.ORACLES``: xy, z, l, w, h, lwh, z+h, yaw), the
-  others as they are: what that component's errors cost the re-trained model;
+  object's ground truth (``bench_box_errors.ORACLES``: xy, z, l, w, h, lwh, z+h, yaw, or
+  ``box``: all seven), the others as they are: what that component's errors cost the re-trained
+  model (``box``: what one class's box errors cost, the other classes as labelled);
 
 at each ``--lr`` (AdamW peak learning rate of the one-cycle schedule; the paper's 3e-4) and
 ``--epochs`` (with ``--refit-anchors``, the anchor head's anchor sizes refitted to the labels'
@@ -49,7 +50,10 @@ import numpy as np
 import torch
 import yaml
 
-from bench_box_errors import ORACLES
+from bench_box_errors import ORACLES as BOX_ORACLES
+
+#: the components a label set can take from the ground truth: bench_box_errors' and the whole box
+ORACLES = {**BOX_ORACLES, "box": list(range(7))}
 from bench_heldout import CELLS, cell_name, count_gt, load_gt, score
 from fast3d.data import open_dataset
 from fast3d.data.boxes_io import read_sequence_boxes

@@ -196,10 +196,11 @@ def inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """``bool (N,)`` points inside any of ``boxes (K, 7)`` (closed boxes; NaN is outside).
 
     The arithmetic is float32, as the points are: the offsets, the box-frame coordinates and
-    the half extents are float32 operations in this order (a point on a face is decided the
-    same way every time; a numba loop that stops at the first box, where the broadcast
-    ``(N, K, 3)`` NumPy version it replaced, bit for bit the same decisions, cost 20 times as
-    much: ``benchmarks/bench_train_step.py --augment``)."""
+    the half extents are float32 operations in this order, so a point on a face is decided the
+    same way every time. A numba loop that stops at a point's first box: the broadcast
+    ``(N, K, 3)`` NumPy version it replaced made the same decisions, bit for bit, and took a
+    frame's augmentation from 2.6 to 14.6 ms (median, the `quick` source frames; 3-5 % of a
+    training epoch, ``benchmarks/bench_train_step.py --augment``)."""
     out = np.zeros(points.shape[0], np.bool_)
     if points.shape[0] == 0 or boxes.shape[0] == 0:
         return out
