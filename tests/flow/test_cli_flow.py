@@ -54,3 +54,18 @@ def test_av2_pair_end_to_end(av2_root, tmp_path):
     epe = three_way_epe(pred, gt, gt.instance_ids >= 0, mask=close)
     assert epe["n_fd"] > 500
     assert epe["three_way"] <= 0.10 and epe["bs"] < 0.03
+
+
+def test_cli_processes_write_the_same_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("fast3d.data.open_dataset", lambda root, fmt="auto": _DS(root))
+    files = {}
+    for n in ("1", "2"):
+        out = tmp_path / f"flow{n}"
+        assert main(["flow", "--data", str(tmp_path), "--out", str(out), "--estimator", "nn",
+                     "--backward", "--no-progress", "--processes", n]) == 0
+        assert "6 frames written" in capsys.readouterr().out
+        files[n] = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.npz")}
+    assert len(files["1"]) == 6 and files["1"] == files["2"]
+    assert main(["flow", "--data", str(tmp_path), "--out", str(tmp_path / "x"),
+                 "--processes", "0"]) == 2
+    assert "--processes must be >= 1" in capsys.readouterr().err

@@ -45,6 +45,8 @@ def test_bad_configs():
         RunConfig(methods=(MethodConfig("Naive ST", labels="naive"),))
     with pytest.raises(ConfigError):
         SelfTrainingConfig(min_cycles=3, max_cycles=2)
+    with pytest.raises(ConfigError, match="workers must be >= 0"):
+        RunConfig(workers=-1)
     with pytest.raises(ConfigError, match="not one of"):
         config_from_dict(RunConfig, {"methods": [{"name": "FAST3D", "flow": "magic"}]})
     with pytest.raises(ConfigError, match="label_stage"):

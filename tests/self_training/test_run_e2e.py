@@ -74,7 +74,8 @@ def test_run_end_to_end_and_resume(tmp_path, patched, monkeypatch):
     monkeypatch.setattr(S, "train", real_train)
 
     lines.clear()
-    report = R.run_main(_cfg(), out, log=lines.append, progress=False)
+    # (the number of worker processes, like the device, may differ on resume)
+    report = R.run_main(replace(_cfg(), workers=1), out, log=lines.append, progress=False)
     assert any("[center/so/train] done earlier, skipped" in l for l in lines)
     assert any("[center/fs/train] started" in l for l in lines)
     res = json.loads((out / "report/results.json").read_text())

@@ -50,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from ..flow.interface import write_flows
     from ..flow.io import write_config
 
+    if args.processes < 1:
+        raise ConfigError(f"--processes must be >= 1, got {args.processes}")
     ds = open_dataset(args.data, args.format)
     folder = open_flow_folder(args.out)
     cfg = _config(args.estimator, args.ground)
