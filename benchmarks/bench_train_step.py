@@ -72,6 +72,21 @@ def broadcast_inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
             & (np.abs(d[..., 2]) <= half[:, 2])).any(1)
 
 
+def _load() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def print_times(heading: str, what: str, unit: str, times: dict[str, list[float]],
+                scale: float = 1.0, digits: int = 3) -> None:
+    """``heading`` with the machine's load, then a median / min table of ``times`` (seconds,
+    shown times ``scale`` in ``unit``)."""
+    print(f"{heading}; {_load()}")
+    print(f"| {what} | median {unit} | min {unit} |")
+    print("|---|---|---|")
+    for name, ts in times.items():
+        print(f"| {name} | {scale * statistics.median(ts):.{digits}f} | {scale * min(ts):.{digits}f} |")
+
+
 def time_augmentation(samples, train_cfg) -> None:
     """Median time of one frame's augmentation with either ``inside_any``; identical clouds."""
     det, aug = train_cfg.detector, train_cfg.augment
@@ -92,12 +107,8 @@ def time_augmentation(samples, train_cfg) -> None:
         a, b = out.values()
         if not (np.array_equal(a[0], b[0]) and np.array_equal(a[1].boxes, b[1].boxes)):
             raise SystemExit(f"frame {i}: the augmented clouds differ")
-    load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    print(f"augmentation of {len(samples)} frames ({len(db)} database objects); {load}")
-    print("| inside_any | median ms / frame | min ms / frame |")
-    print("|---|---|---|")
-    for name, ts in times.items():
-        print(f"| {name} | {1e3 * statistics.median(ts):.1f} | {1e3 * min(ts):.1f} |")
+    print_times(f"augmentation of {len(samples)} frames ({len(db)} database objects)",
+                "inside_any", "ms / frame", times, 1e3, 1)
     med = [statistics.median(ts) for ts in times.values()]
     print(f"saved per batch of 4 frames: {4e3 * (med[1] - med[0]):.0f} ms; clouds identical")
 
@@ -130,8 +141,7 @@ def time_epochs(data: Path, train_cfg, runs: int, only: str | None = None) -> No
             augment_module.inside_any = shipped
     if len(digests) != 1:
         raise SystemExit("the trained weights differ")
-    load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    print(f"one epoch over {len(samples)} frames of {data}, {torch.get_num_threads()} threads; {load}")
+    print(f"one epoch over {len(samples)} frames of {data}, {torch.get_num_threads()} threads; {_load()}")
     print("| inside_any | s / epoch (each run) |")
     print("|---|---|")
     for name, ts in times.items():
@@ -190,13 +200,8 @@ def main() -> None:
             losses[name] = float(loss.detach())
         if losses["shipped"] != losses["permuted"]:
             raise SystemExit(f"batch {k}: losses differ ({losses})")
-    load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    print(f"{args.preset} / {args.head}, {args.threads} threads, {len(times['shipped'])} batches "
-          f"of 4 frames from {args.data}; {load}")
-    print("| encoder canvas | median s / step | min s / step |")
-    print("|---|---|---|")
-    for name, ts in times.items():
-        print(f"| {name} | {statistics.median(ts):.3f} | {min(ts):.3f} |")
+    print_times(f"{args.preset} / {args.head}, {args.threads} threads, {len(times['shipped'])} "
+                f"batches of 4 frames from {args.data}", "encoder canvas", "s / step", times)
     med = {n: statistics.median(ts) for n, ts in times.items()}
     print(f"saved per step: {med['permuted'] - med['shipped']:.3f} s "
           f"({100 * (1 - med['shipped'] / med['permuted']):.1f} % of the step); losses identical")
