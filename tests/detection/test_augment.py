@@ -47,6 +47,11 @@ def test_inside_any_decides_every_point_as_the_float32_broadcast_did():
         assert np.array_equal(got, _broadcast_inside_any(pts, boxes))
         assert got[-5:-1].all() and not got[-1]  # (the faces themselves: as rounded)
     assert not inside_any(pts[:0], boxes).size and not inside_any(pts, boxes[:0]).any()
+    # float64 points are decided in float64, as the broadcast did (boxes still rounded)
+    edge = np.array([[boxes[0, 0] + boxes[0, 3] / 2 + 1e-8, boxes[0, 1], boxes[0, 2]]])
+    assert np.array_equal(inside_any(edge, boxes), _broadcast_inside_any(edge, boxes))
+    p64 = pts[:-1].astype(np.float64) + 1e-7
+    assert np.array_equal(inside_any(p64, boxes), _broadcast_inside_any(p64, boxes))
 
 
 def test_global_augment_keeps_points_in_their_boxes():

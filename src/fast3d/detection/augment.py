@@ -195,16 +195,18 @@ def _inside_any_kernel(pts, centre, cos, sin, half, out):  # pragma: no cover - 
 def inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """``bool (N,)`` points inside any of ``boxes (K, 7)`` (closed boxes; NaN is outside).
 
-    The arithmetic is float32, as the points are: the offsets, the box-frame coordinates and
-    the half extents are float32 operations in this order, so a point on a face is decided the
-    same way every time. A numba loop that stops at a point's first box: the broadcast
-    ``(N, K, 3)`` NumPy version it replaced made the same decisions, bit for bit, and took a
-    frame's augmentation from 2.6 to 14.6 ms (median, the `quick` source frames; 3-5 % of a
-    training epoch, ``benchmarks/bench_train_step.py --augment``)."""
+    The arithmetic is that of the points' precision, float32 for the clouds of this module
+    (float64 points stay float64), with the box centres, cos / sin of the yaw and the half
+    extents rounded to float32, in this order: a point on a face is decided the same way every
+    time. A numba loop that stops at a point's first box. It replaced a broadcast ``(N, K, 3)``
+    NumPy version that made the same decisions, bit for bit, and cost more: a frame's
+    augmentation took 14.6 ms with it and takes 2.6 ms now (median, the `quick` source frames;
+    3-5 % of a training epoch, ``benchmarks/bench_train_step.py --augment``)."""
     out = np.zeros(points.shape[0], np.bool_)
     if points.shape[0] == 0 or boxes.shape[0] == 0:
         return out
-    _inside_any_kernel(np.ascontiguousarray(points[:, :3], dtype=np.float32),
+    dtype = np.float64 if points.dtype == np.float64 else np.float32
+    _inside_any_kernel(np.ascontiguousarray(points[:, :3], dtype=dtype),
                        np.ascontiguousarray(boxes[:, :3], dtype=np.float32),
                        np.cos(boxes[:, 6]).astype(np.float32), np.sin(boxes[:, 6]).astype(np.float32),
                        np.ascontiguousarray(boxes[:, 3:6] / 2, dtype=np.float32), out)

@@ -8,6 +8,7 @@ two frames to per-point world-frame flow can serve. Estimators are chosen by one
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 from ..data.api import Sequence
@@ -98,13 +99,14 @@ def estimate_sequence_flow(sequence: Sequence, estimator: FlowEstimator,
 
 
 #: most consecutive frame pairs one worker process estimates per task (a task reloads and
-#: re-prepares the first frame of its pair run: 1 in 16 extra, and what is in flight stays small)
+#: re-prepares the first frame of its pair run: at most 1 in 16 extra where the pieces are
+#: this long, and what is in flight stays small)
 PIECE_FRAMES = 16
 
 
 def _pieces(jobs: list[tuple[Sequence, str, list[int]]], workers: int):
-    """``jobs`` cut into runs of at most :data:`PIECE_FRAMES` pairs, and into at least
-    ``workers`` pieces where there are enough pairs."""
+    """``jobs`` cut into runs of consecutive pairs, each of at most :data:`PIECE_FRAMES` and of
+    about the total over ``workers`` (so that every worker gets work where there is enough)."""
     total = sum(len(idx) for _, _, idx in jobs)
     size = max(1, min(PIECE_FRAMES, -(-total // max(1, workers))))
     for seq, direction, idx in jobs:
@@ -162,16 +164,17 @@ def write_flows(folder, jobs: Iterable[tuple[Sequence, str, list[int]]],
     done = 0
     with ProcessPoolExecutor(max_workers=min(workers, len(pieces)), mp_context=mp.get_context(method),
                              initializer=_init_flow_worker,
-                             initargs=(estimator, str(folder.root))) as ex:
-        futs = [ex.submit(_write_piece, *p) for p in pieces]
+                             initargs=(estimator, str(Path(folder.root).resolve()))) as ex:
         try:
+            futs = [ex.submit(_write_piece, *p) for p in pieces]
             for f in as_completed(futs):
                 n = f.result()
                 done += n
                 if progress is not None:
                     progress(n)
         except BaseException:
-            for f in futs:
-                f.cancel()
+            # the pieces not started are dropped; those running finish their frames (each
+            # written atomically) before the error reaches the caller
+            ex.shutdown(wait=True, cancel_futures=True)
             raise
     return done

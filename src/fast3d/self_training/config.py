@@ -313,7 +313,10 @@ class RunConfig:
     workers: int = 0
     """processes for the stages that split into independent pieces, the simulation (sequences)
     and the scene flow (frames); each piece gives the same bytes whichever process makes it, so
-    this, like ``device``, may differ on resume (``0``: one per CPU core)"""
+    this, like ``device``, may differ on resume (``0``: one per CPU core this process may use).
+    More than one starts worker processes (fork server or spawn), so a script that calls
+    :func:`~fast3d.self_training.run.run_main` needs the usual ``if __name__ == "__main__":``
+    guard, or ``workers: 1``"""
     seed: int = 0
     """seed of training and shuffling"""
 

@@ -144,6 +144,14 @@ def _simulate(preset: str, out: Path, sequences: int, frames: int, seed: int,
                                      progress=bar.update, workers=workers))
 
 
+def _usable_cores() -> int:
+    """The CPU cores this process may run on (a container's share, not the host's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return os.cpu_count() or 1
+
+
 def _open(path: Path):
     from ..data import open_dataset
     return open_dataset(path)
@@ -162,7 +170,7 @@ class Run:
         self.log = lambda m: log(f"{time.strftime('%H:%M:%S')} {m}")
         self.store = StageStore(self.out, self.log)
         self._datasets: dict = {}
-        self.workers = cfg.workers or os.cpu_count() or 1
+        self.workers = cfg.workers or _usable_cores()
 
     # ------------------------------------------------------------------ data
     def split(self, name: str):
@@ -188,10 +196,11 @@ class Run:
                 frames = sim.source_frames
 
             def work(d: Path, name=name, preset=preset, k=k, frames=frames):
-                # (a worker process costs about 2 s to start, imports and compiled kernels:
-                # measured in session 28, the 2 target validation sequences took 5.0 s in two
-                # processes and 3.2 s in one; the 32 source sequences 16.6 s against 29.0 s)
-                workers = self.workers if counts[name] >= 4 * self.workers else 1
+                # (at least 4 sequences per worker process: one costs about 2 s to start,
+                # imports and compiled kernels. Measured in session 28, the 2 target validation
+                # sequences took 5.0 s in two processes and 3.2 s in one; the 32 source
+                # sequences 16.6 s against 29.0 s)
+                workers = max(1, min(self.workers, counts[name] // 4))
                 path = _simulate(preset, d / "dataset", counts[name], frames,
                                  sim.seed * 100 + k, self.progress, workers)
                 return {"path": str(path.relative_to(self.out)), "sequences": counts[name],
