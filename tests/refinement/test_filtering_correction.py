@@ -1,5 +1,7 @@
 """Track filtering and correction (Sec. 3.3)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -55,6 +57,30 @@ def test_pedestrian_height_is_the_mean_of_all_its_detections(make_tracks, cls):
     paper, _ = correct_tracks(make_tracks(rows), np.arange(20) * 0.1,
                               RefinementConfig(height_all_classes=(), square_classes=()))
     np.testing.assert_allclose(paper.boxes[:, 5], 2.0)
+
+
+def test_footprint_all_classes_take_length_and_width_from_every_detection(make_tracks):
+    """``footprint_all_classes``: the listed classes' length and width are the mean over all
+    their detections (not the top three by points); with ``square_classes`` the square's side
+    is the mean of those two; other classes keep the top three."""
+    rows = []
+    for k, cls in enumerate(("Pedestrian", "Vehicle")):
+        rows += [{"track": k, "frame": f, "pts": pts, "cls": cls, "vel": [1.4, 0, 0],
+                  "box": [0.14 * f, 5.0 * k, 0, l, w, 1.7, 0.0]}
+                 for f, (pts, l, w) in enumerate([(10, 0.6, 0.4), (50, 1.1, 0.7), (40, 1.0, 0.6),
+                                                  (30, 0.9, 0.5), (5, 0.4, 0.3)])]
+    ts = make_tracks(rows)
+    ped, veh = ts.row_track == 0, ts.row_track == 1
+    cfg = RefinementConfig(footprint_all_classes=("Pedestrian",), square_classes=(),
+                           height_all_classes=())
+    out, _ = correct_tracks(ts, np.arange(20) * 0.1, cfg)
+    np.testing.assert_allclose(out.boxes[ped, 3:5], [[0.8, 0.5]] * 5)   # all five detections
+    np.testing.assert_allclose(out.boxes[veh, 3:5], [[1.0, 0.6]] * 5)   # top three by points
+    sq, _ = correct_tracks(ts, np.arange(20) * 0.1, replace(cfg, square_classes=("Pedestrian",)))
+    np.testing.assert_allclose(sq.boxes[ped, 3:5], [[0.65, 0.65]] * 5)
+    assert RefinementConfig().footprint_all_classes == ()             # off by default
+    with pytest.raises(ConfigError, match="footprint_all_classes"):
+        RefinementConfig(footprint_all_classes=("pedestrian",))
 
 
 def test_square_classes_get_a_square_footprint_of_their_mean_length_and_width(make_tracks):

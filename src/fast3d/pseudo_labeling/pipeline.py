@@ -42,7 +42,8 @@ FINAL_STAGE = "completed"
 IMPLIED: dict[tuple[str, ...], object] = {("refinement", "smooth_window"): 0.0,
                                           ("refinement", "smooth_min_detections"): 3,
                                           ("refinement", "square_classes"): [],
-                                          ("refinement", "duplicate_inside"): None}
+                                          ("refinement", "duplicate_inside"): None,
+                                          ("refinement", "footprint_all_classes"): []}
 
 
 def with_implied(saved: dict) -> dict | None:

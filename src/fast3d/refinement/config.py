@@ -86,6 +86,12 @@ class RefinementConfig:
     -> 67.1 / 39.7 %; all three sizes from all detections: 57.7 / 32.3 and 63.7 / 37.7 %.
     Where :attr:`height_from_points` measures a track (:attr:`height_classes`), the
     measurement replaces it, clipped to a relative change of at most :attr:`height_max_change`."""
+    footprint_all_classes: tuple[str, ...] = ()
+    """Classes whose box length and width, like the height of :attr:`height_all_classes`, are
+    the mean over all of a track's detections instead of its :attr:`size_top_k` with the most
+    points (not in the paper; ``()``: the paper's rule). Where the class is also in
+    :attr:`square_classes`, the square's side is the mean of those. Off by default; measured
+    in session 28 (``benchmarks/results/run.md``)."""
     static_speed: float = 0.8
     """m/s. A track whose detections move slower than this on average (first to last
     detection centre over the time between them) is static (the moving threshold of Sec. 3.2)."""
@@ -329,7 +335,8 @@ class RefinementConfig:
                   ("backward_motion_rel_tolerance", self.backward_motion_rel_tolerance >= 0)]
         # class lists: a misspelt name would silently switch a rule off
         checks += [(name, set(getattr(self, name)) <= set(CLASS_NAMES))
-                   for name in ("height_all_classes", "square_classes", "static_classes",
+                   for name in ("height_all_classes", "footprint_all_classes", "square_classes",
+                                "static_classes",
                                 "motion_heading_classes", "height_classes")]
         for name, ok in checks:
             if not ok:

@@ -77,6 +77,10 @@ def correct_tracks(tracks: TrackSet, times: np.ndarray, cfg: RefinementConfig = 
         every = np.isin(tracks.classes, cfg.height_all_classes)[t] & tracks.is_detection
         h_all = _group_mean(tracks.det_boxes[:, 5:6], t, every.astype(float), n)[:, 0]
         size[:, 2] = np.where(np.isnan(h_all), size[:, 2], h_all)
+    if cfg.footprint_all_classes:  # these classes' length and width: over all detections
+        every = np.isin(tracks.classes, cfg.footprint_all_classes)[t] & tracks.is_detection
+        lw_all = _group_mean(tracks.det_boxes[:, 3:5], t, every.astype(float), n)
+        size[:, :2] = np.where(np.isnan(lw_all), size[:, :2], lw_all)
     if cfg.square_classes:  # a footprint that does not depend on the heading
         sq = np.isin(tracks.classes, cfg.square_classes)
         size[sq, :2] = size[sq, :2].mean(axis=1, keepdims=True)
