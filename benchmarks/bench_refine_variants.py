@@ -17,6 +17,10 @@ detector runs. Prints per variant:
   a second, smaller track on an object that has its own;
 - the seconds of tracking + refinement over the split.
 
+With ``--write NAME ...`` (one name per variant) each variant's final labels are also written
+as the cycle-1 labels of a method folder ``<run>/<head>/NAME`` (``completed`` stage and its
+``done.json``), which ``bench_retrain.py --labels NAME`` re-trains on.
+
 Target labels are used here to *measure*; the pipeline never reads them.
 
 Usage::
@@ -24,6 +28,9 @@ Usage::
     .venv/bin/python benchmarks/bench_refine_variants.py --run /tmp/s23/anc --head anchor \\
         --method fast3d_tightest_tta_merge --variants "square_classes=" "" \\
         "duplicate_inside=0.5" "duplicate_inside=0.3"
+    .venv/bin/python benchmarks/bench_refine_variants.py --run /tmp/s24/ctr --head center \
+        --method fast3d_tightest_merge__square_pedestrians \
+        --variants "footprint_all_classes=Pedestrian" --write x_fp_all
 """
 
 from __future__ import annotations
@@ -38,6 +45,8 @@ import numpy as np
 from bench_box_errors import matched_pairs
 from bench_retrain import gt_labels, match_labels
 from bench_smoothing import add_run_arguments, read_run_inputs
+from fast3d.artifacts import atomic_write_json
+from fast3d.data.boxes_io import write_sequence_boxes
 from fast3d.evaluation import pseudo_label_quality
 from fast3d.evaluation.waymo import STRICT_IOU
 from fast3d.geometry import iou_bev, iou_pairs
@@ -101,12 +110,27 @@ def unmatched_vehicles(gt_frames, labels) -> tuple[int, int]:
     return alone, dup
 
 
+def write_method(run, head: str, name: str, per_sequence, text: str, source: str) -> Path:
+    """``per_sequence`` (``(sequence id, per-frame Boxes)``) as the cycle-1 ``completed`` labels of
+    the method folder ``run/head/name``."""
+    out = run / head / name / "cycle1" / "labels"
+    for sid, boxes in per_sequence:
+        write_sequence_boxes(out / "completed" / f"{sid}.npz", sid, boxes)
+    atomic_write_json(out / "done.json", {"result": {"final_stage": "completed"},
+                                          "variant": text, "from": source})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_arguments(ap)
     ap.add_argument("--variants", nargs="+", default=["square_classes=", ""])
+    ap.add_argument("--write", nargs="+", metavar="NAME",
+                    help="write each variant's labels as the method folder NAME (one per variant)")
     args = ap.parse_args()
     variants = [(v, parse_variant(v)) for v in args.variants]
+    if args.write and len(args.write) != len(variants):
+        raise SystemExit(f"--write needs one name per variant ({len(variants)}), got {len(args.write)}")
     seqs = [(frames, raw, flows, gt_labels(frames))
             for frames, raw, flows in read_run_inputs(args.run, args.head, args.method)]
     gts = [f.boxes for frames, *_ in seqs for f in frames]
@@ -118,13 +142,17 @@ def main() -> None:
           " | Vehicle labels on no object / on a labelled object | track+refine (s) |")
     print("|---|" + "---|" * len(STRICT_IOU) + "---|---|---|---|")
     base = PseudoLabelConfig()
-    for text, changes in variants:
+    written = []
+    for k, (text, changes) in enumerate(variants):
         pl = replace(base, refinement=replace(base.refinement, **changes))
         method = MethodConfig("bench", labels=args.labels)
-        final, t0 = [], time.perf_counter()
+        final, per_seq, t0 = [], [], time.perf_counter()
         for frames, raw, flows, _ in seqs:
-            final += pseudo_labels(frames, raw, flows, method, pl)["completed"]
+            per_seq.append((frames[0].sequence_id, pseudo_labels(frames, raw, flows, method, pl)["completed"]))
+            final += per_seq[-1][1]
         sec = time.perf_counter() - t0
+        if args.write:
+            written.append(write_method(args.run, args.head, args.write[k], per_seq, text, args.method))
         q = pseudo_label_quality(final, gts, {"strict": STRICT_IOU}, ranges=None, fov_deg=60.0,
                                  max_range=75.0)
         pr = [f"{100 * q[f'strict/{c}/all']['precision']:.1f} / "
@@ -133,6 +161,8 @@ def main() -> None:
         alone, dup = unmatched_vehicles(view, final)
         print(f"| {text or 'defaults'} | " + " | ".join(pr) + f" | {ped[0]} | {ped[1]} / {ped[2]}"
               f" | {alone} / {dup} | {sec:.1f} |", flush=True)
+    for out in written:
+        print(f"wrote {out}")
 
 
 if __name__ == "__main__":
