@@ -27,7 +27,9 @@ class means), with the run's cycle-1 seed (its ``seed`` + 1, or ``--seed``) and 
 ``bench_heldout.py``'s protocol (no TTA, Waymo AP LEVEL_1, +-45 deg, 0-75 m). A model already
 trained into ``--out`` is reused only when its saved config has the same learning rate, epochs
 and seed and it was fine-tuned from this run's source model (else the script stops). ``--json``
-writes every figure.
+writes every figure. ``--cycle N`` trains on a method's cycle-``N`` pseudo-labels instead, still
+from the source model (the run trains cycle ``N`` from cycle ``N - 1``'s model): whether a later
+cycle's labels or the model they continue is the limit.
 
 Target labels are used here to *measure* (the ``gt`` rows); the pipeline never reads them.
 
@@ -114,14 +116,14 @@ def with_oracle(lab, gt, li, gi, kind: str):
     return lab.with_(boxes=boxes)
 
 
-def label_stage(run: Path, head: str, labels: str, stage: str | None) -> str | None:
+def label_stage(run: Path, head: str, labels: str, stage: str | None, cycle: int = 1) -> str | None:
     """The pseudo-label stage to train on: ``stage``, else the one the run trained on."""
     kind, method = split_labels(labels)
     if kind == "gt" or stage:
         return stage
-    marker = run / head / method / "cycle1" / "labels" / "done.json"
+    marker = run / head / method / f"cycle{cycle}" / "labels" / "done.json"
     if not marker.is_file():
-        raise SystemExit(f"{marker}: no finished cycle-1 pseudo-labels of {method!r} in this run")
+        raise SystemExit(f"{marker}: no finished cycle-{cycle} pseudo-labels of {method!r} in this run")
     return json.loads(marker.read_text())["result"]["final_stage"]
 
 
@@ -140,7 +142,7 @@ def reusable(out: Path, lr: float, epochs: int, seed: int, so_digest: str) -> bo
     return True
 
 
-def training_samples(run: Path, head: str, labels: str, stage: str | None) -> list:
+def training_samples(run: Path, head: str, labels: str, stage: str | None, cycle: int = 1) -> list:
     ds = open_dataset(run / "data" / "target_train" / "dataset")
     data = []
     kind, method = split_labels(labels)
@@ -150,9 +152,9 @@ def training_samples(run: Path, head: str, labels: str, stage: str | None) -> li
         if kind == "gt":
             lab = gt_labels(frames)
         else:
-            path = run / head / method / "cycle1" / "labels" / stage / f"{sid}.npz"
+            path = run / head / method / f"cycle{cycle}" / "labels" / stage / f"{sid}.npz"
             if not path.is_file():
-                raise SystemExit(f"{path}: no cycle-1 pseudo-labels of {method!r} in this run")
+                raise SystemExit(f"{path}: no cycle-{cycle} pseudo-labels of {method!r} in this run")
             lab = read_sequence_boxes(path)[1]
             if len(lab) != len(frames):
                 raise SystemExit(f"{path}: {len(lab)} label frames for {len(frames)} frames")
@@ -185,7 +187,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=None,
                     help="training seed (default: the run's cycle-1 seed, its seed + 1; another "
                          "one measures the training's own spread; models named ...-s<seed>)")
+    ap.add_argument("--cycle", type=int, default=1,
+                    help="train on this cycle's pseudo-labels of the method (default 1), still "
+                         "from the source model: whether a later cycle's labels are worth more "
+                         "from the source model than from the previous cycle's, as the run "
+                         "trains them (models named ...-c<cycle>)")
     args = ap.parse_args()
+    if args.cycle < 1:
+        raise SystemExit(f"--cycle {args.cycle}: expected a cycle number >= 1")
     if args.refit_anchors and args.head != "anchor":
         raise SystemExit(f"--refit-anchors is for the anchor head; --head is {args.head!r}")
     torch.set_num_threads(args.threads)
@@ -200,13 +209,14 @@ def main() -> None:
     models = {"SO": so, **({"FS": fs} if (fs / "checkpoint.pt").is_file() else {})}
     for labels in args.labels:
         data = None
-        stage = label_stage(args.run, args.head, labels, args.stage)
+        stage = label_stage(args.run, args.head, labels, args.stage, args.cycle)
         for lr in args.lr:
             name = (f"{labels}-lr{lr:g}-e{args.epochs}" + ("-anchors" if args.refit_anchors else "")
-                    + (f"-s{seed}" if args.seed is not None else ""))
+                    + (f"-s{seed}" if args.seed is not None else "")
+                    + (f"-c{args.cycle}" if args.cycle != 1 else ""))
             out = args.out / name
             if not reusable(out, lr, args.epochs, seed, so_digest):
-                data = data or training_samples(args.run, args.head, labels, stage)
+                data = data or training_samples(args.run, args.head, labels, stage, args.cycle)
                 print(f"training {name}: {len(data)} frames, {sum(len(b) for _, b in data)} boxes",
                       flush=True)
                 cfg = S.retrain_config(so, args.epochs, lr, seed, refit_size_prior=refit,

@@ -16,6 +16,13 @@ that hugs the face the sensor sees) and the share of matched labels at the stric
 and with one component taken from the ground truth (``bench_box_errors.py``'s oracles): the
 component whose oracle gains most is the one the refinement should fix. Stages a method does not
 write (naive self-training has only ``raw`` and ``thresholded``) are skipped.
+
+``--breakdown`` adds, per method, stage and class, the labels and the ground truth a label could
+hold (``bench_retrain.gt_labels``) by the points in the box and by range, with each bin's
+precision and recall at the loose one-to-one match of ``bench_retrain.match_labels`` (BEV IoU
+above 0.25, the objects a label is *on*, whatever its box quality), and what the labels on no
+object with at least :data:`SOLID_POINTS` points lie on (the nearest ground-truth box of any
+class, by centre distance): which objects two methods' label sets differ in.
 """
 
 from __future__ import annotations
@@ -65,6 +72,53 @@ def oracle_rows(gt_by_seq: dict, labels_by_seq: dict, cls: str) -> tuple[str, st
     return f"{len(G)} | " + " | ".join(err), " | ".join(f"{v:.1f}" for v in o.values())
 
 
+#: bins of the --breakdown: points in the box (count) and range (m)
+POINT_BINS = (0, 5, 10, 20, 50, np.inf)
+RANGE_BINS = (0, 20, 35, 50, 75)
+#: labels on no object with at least this many points are looked up (--breakdown)
+SOLID_POINTS = 20
+
+
+def breakdown(frames_by_seq: dict, labels_by_seq: dict, cls: str) -> dict:
+    """Labels and ground truth of ``cls`` by points and range, loosely matched (``--breakdown``)."""
+    from bench_retrain import gt_labels, match_labels
+    from fast3d.data.ops import count_points_fast
+    lab_pts, lab_rng, lab_tp, gt_pts, gt_rng, gt_found, on = [], [], [], [], [], [], {}
+    for sid, frames in frames_by_seq.items():
+        for f, g, b in zip(frames, gt_labels(frames), labels_by_seq[sid]):
+            li, gi = match_labels(b, g)
+            sel = np.flatnonzero(b.classes == cls)
+            pts = count_points_fast(np.ascontiguousarray(f.points[:, :3], np.float32),
+                                    b.boxes[sel].astype(np.float32)) if len(sel) else np.zeros(0)
+            tp = np.isin(sel, li)
+            lab_pts.append(pts), lab_rng.append(np.linalg.norm(b.boxes[sel, :2], axis=1))
+            lab_tp.append(tp)
+            gsel = g.classes == cls
+            found = np.zeros(len(g), bool)
+            found[gi] = True
+            gt_pts.append(g.num_points[gsel]), gt_rng.append(np.linalg.norm(g.boxes[gsel, :2], axis=1))
+            gt_found.append(found[gsel])
+            for k in sel[~tp & (pts >= SOLID_POINTS)]:
+                d = (np.linalg.norm(f.boxes.boxes[:, :2] - b.boxes[k, :2], axis=1)
+                     if len(f.boxes) else np.array([np.inf]))
+                j = int(np.argmin(d))
+                what = ("nothing within 1.5 m" if d[j] >= 1.5 else
+                        f"{f.boxes.classes[j]} {'< 0.5' if d[j] < 0.5 else '0.5-1.5'} m")
+                on[what] = on.get(what, 0) + 1
+    cat = np.concatenate
+    lp, lr, lt, gp, gr, gf = (cat(v) if v else np.zeros(0)
+                              for v in (lab_pts, lab_rng, lab_tp, gt_pts, gt_rng, gt_found))
+    lt, gf = lt.astype(bool), gf.astype(bool)
+    rows = {}
+    for name, bins, lv, gv in (("points", POINT_BINS, lp, gp), ("range (m)", RANGE_BINS, lr, gr)):
+        n, ntp = np.histogram(lv, bins)[0], np.histogram(lv[lt], bins)[0]
+        g, gfound = np.histogram(gv, bins)[0], np.histogram(gv[gf], bins)[0]
+        rows[name] = [(f"{bins[i]:g}-{bins[i + 1]:g}", int(n[i]), 100 * ntp[i] / max(n[i], 1),
+                       int(g[i]), 100 * gfound[i] / max(g[i], 1)) for i in range(len(n))]
+    return {"labels": len(lt), "precision": 100 * lt.mean() if len(lt) else None,
+            "recall": 100 * gf.mean() if len(gf) else None, "rows": rows, "on": on}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="a fast3d run folder")
@@ -76,6 +130,9 @@ def main() -> None:
     ap.add_argument("--classes", nargs="+", default=list(STRICT_IOU))
     ap.add_argument("--oracle", action="store_true",
                     help="also the matched labels' signed errors and oracle shares")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also the labels and ground truth by points and range, loosely matched, "
+                         "and what the solid labels on no object lie on")
     args = ap.parse_args()
     ds = open_dataset(args.run / "data" / "target_train" / "dataset")
     ids = ds.sequence_ids()
@@ -106,6 +163,8 @@ def main() -> None:
             err = [f"{r[k]:.3f}" if r[k] is not None else "-" for k in ERRORS]
             print(f"| {method} | {stage} | {cls} | {r['num_pred']} | " + " | ".join(pct + err)
                   + " |")
+    if args.breakdown:
+        print_breakdown(ds, ids, sets, args.classes)
     if not args.oracle:
         return
     print("\nMatched labels (nearest of the class within 2 m, pedestrians 1 m; +-60 deg): signed "
@@ -119,6 +178,33 @@ def main() -> None:
             rows = oracle_rows(gt_by_seq, by_seq, cls)
             if rows:
                 print(f"| {method} | {stage} | {cls} | {rows[0]} | {rows[1]} |")
+
+
+
+def print_breakdown(ds, ids: list[str], sets: dict, classes: list[str]) -> None:
+    frames_by_seq = {}
+    for sid in ids:
+        seq = ds.sequence(sid)
+        frames_by_seq[sid] = [seq.frame(i) for i in range(len(seq))]
+    print("\nBy points in the box and by range: labels, their precision (%), the ground truth a "
+          "label could hold and its recall (%), one-to-one at BEV IoU > 0.25; +-60 deg, < 75 m\n")
+    print("| method | stage | class | by | bin | labels | precision | ground truth | recall |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    found = {}
+    for (method, stage), by_seq in sets.items():
+        for cls in classes:
+            r = breakdown(frames_by_seq, by_seq, cls)
+            found[(method, stage, cls)] = r
+            for by, rows in r["rows"].items():
+                for b, n, p, g, rec in rows:
+                    print(f"| {method} | {stage} | {cls} | {by} | {b} | {n} | {p:.1f} | {g} | "
+                          f"{rec:.1f} |")
+    print(f"\nLabels on no object with >= {SOLID_POINTS} points: the nearest ground-truth box\n")
+    for (method, stage, cls), r in found.items():
+        p = "-" if r["precision"] is None else f"{r['precision']:.1f}"
+        rc = "-" if r["recall"] is None else f"{r['recall']:.1f}"
+        print(f"- {method} / {stage} / {cls}: {r['labels']} labels, precision {p} %, recall "
+              f"{rc} %; on no object: {r['on'] or 'none'}")
 
 
 if __name__ == "__main__":
