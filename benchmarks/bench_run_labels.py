@@ -17,12 +17,13 @@ and with one component taken from the ground truth (``bench_box_errors.py``'s or
 component whose oracle gains most is the one the refinement should fix. Stages a method does not
 write (naive self-training has only ``raw`` and ``thresholded``) are skipped.
 
-``--breakdown`` adds, per method, stage and class, the labels and the ground truth a label could
-hold (``bench_retrain.gt_labels``) by the points in the box and by range, with each bin's
-precision and recall at the loose one-to-one match of ``bench_retrain.match_labels`` (BEV IoU
-above 0.25, the objects a label is *on*, whatever its box quality), and what the labels on no
-object with at least :data:`SOLID_POINTS` points lie on (the nearest ground-truth box of any
-class, by centre distance): which objects two methods' label sets differ in.
+``--breakdown`` adds, per method, stage and class, the labels in the same view and the ground
+truth a label could hold (``bench_retrain.gt_labels``: with points, +-60 deg, < 75 m) by the
+points in the box and by range. Each bin has its precision and recall at the loose one-to-one
+match of ``bench_retrain.match_labels`` (BEV IoU above 0.25: the objects a label is *on*,
+whatever its box quality). It also says what the labels on no object with at least
+:data:`SOLID_POINTS` points lie on (the nearest ground-truth box of any class, by centre
+distance). Together: which objects two methods' label sets differ in.
 """
 
 from __future__ import annotations
@@ -83,20 +84,24 @@ def breakdown(frames_by_seq: dict, labels_by_seq: dict, cls: str) -> dict:
     """Labels and ground truth of ``cls`` by points and range, loosely matched (``--breakdown``)."""
     from bench_retrain import gt_labels, match_labels
     from fast3d.data.ops import count_points_fast
+    from fast3d.detection.voxelize import in_fov
     lab_pts, lab_rng, lab_tp, gt_pts, gt_rng, gt_found, on = [], [], [], [], [], [], {}
     for sid, frames in frames_by_seq.items():
         for f, g, b in zip(frames, gt_labels(frames), labels_by_seq[sid]):
             li, gi = match_labels(b, g)
-            sel = np.flatnonzero(b.classes == cls)
+            view = in_fov(b.boxes[:, :2], 60.0) & (np.linalg.norm(b.boxes[:, :2], axis=1) < 75.0)
+            sel = np.flatnonzero((b.classes == cls) & view)
             pts = count_points_fast(np.ascontiguousarray(f.points[:, :3], np.float32),
                                     b.boxes[sel].astype(np.float32)) if len(sel) else np.zeros(0)
             tp = np.isin(sel, li)
-            lab_pts.append(pts), lab_rng.append(np.linalg.norm(b.boxes[sel, :2], axis=1))
+            lab_pts.append(pts)
+            lab_rng.append(np.linalg.norm(b.boxes[sel, :2], axis=1))
             lab_tp.append(tp)
             gsel = g.classes == cls
             found = np.zeros(len(g), bool)
             found[gi] = True
-            gt_pts.append(g.num_points[gsel]), gt_rng.append(np.linalg.norm(g.boxes[gsel, :2], axis=1))
+            gt_pts.append(g.num_points[gsel])
+            gt_rng.append(np.linalg.norm(g.boxes[gsel, :2], axis=1))
             gt_found.append(found[gsel])
             for k in sel[~tp & (pts >= SOLID_POINTS)]:
                 d = (np.linalg.norm(f.boxes.boxes[:, :2] - b.boxes[k, :2], axis=1)
