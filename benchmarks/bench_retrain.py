@@ -69,15 +69,15 @@ from fast3d.tracking.tracker import associate
 MATCH_IOU = 0.25
 
 
+def in_view(boxes: np.ndarray, fov_deg: float = 60.0, max_range: float = 75.0) -> np.ndarray:
+    """Which boxes lie in the labelling view (+-``fov_deg``, closer than ``max_range`` m)."""
+    return in_fov(boxes[:, :2], fov_deg) & (np.linalg.norm(boxes[:, :2], axis=1) < max_range)
+
+
 def gt_labels(frames_of_seq, fov_deg: float = 60.0, max_range: float = 75.0):
     """Ground truth a pseudo-label could hold: boxes with points, in the labelling view."""
-    out = []
-    for f in frames_of_seq:
-        b = f.boxes
-        keep = (b.num_points > 0) & in_fov(b.boxes[:, :2], fov_deg) \
-            & (np.linalg.norm(b.boxes[:, :2], axis=1) < max_range)
-        out.append(b.select(keep))
-    return out
+    return [f.boxes.select((f.boxes.num_points > 0) & in_view(f.boxes.boxes, fov_deg, max_range))
+            for f in frames_of_seq]
 
 
 def match_labels(labels, gt, min_iou: float = MATCH_IOU) -> tuple[np.ndarray, np.ndarray]:

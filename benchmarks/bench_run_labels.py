@@ -80,17 +80,16 @@ RANGE_BINS = (0, 20, 35, 50, 75)
 SOLID_POINTS = 20
 
 
-def breakdown(frames_by_seq: dict, labels_by_seq: dict, cls: str) -> dict:
-    """Labels and ground truth of ``cls`` by points and range, loosely matched (``--breakdown``)."""
-    from bench_retrain import gt_labels, match_labels
+def breakdown(frames_by_seq: dict, gt_by_seq: dict, labels_by_seq: dict, cls: str) -> dict:
+    """Labels and ground truth of ``cls`` by points and range, loosely matched (``--breakdown``;
+    ``gt_by_seq``: ``bench_retrain.gt_labels`` of the frames)."""
+    from bench_retrain import in_view, match_labels
     from fast3d.data.ops import count_points_fast
-    from fast3d.detection.voxelize import in_fov
     lab_pts, lab_rng, lab_tp, gt_pts, gt_rng, gt_found, on = [], [], [], [], [], [], {}
     for sid, frames in frames_by_seq.items():
-        for f, g, b in zip(frames, gt_labels(frames), labels_by_seq[sid]):
+        for f, g, b in zip(frames, gt_by_seq[sid], labels_by_seq[sid]):
             li, gi = match_labels(b, g)
-            view = in_fov(b.boxes[:, :2], 60.0) & (np.linalg.norm(b.boxes[:, :2], axis=1) < 75.0)
-            sel = np.flatnonzero((b.classes == cls) & view)
+            sel = np.flatnonzero((b.classes == cls) & in_view(b.boxes))
             pts = count_points_fast(np.ascontiguousarray(f.points[:, :3], np.float32),
                                     b.boxes[sel].astype(np.float32)) if len(sel) else np.zeros(0)
             tp = np.isin(sel, li)
@@ -185,12 +184,13 @@ def main() -> None:
                 print(f"| {method} | {stage} | {cls} | {rows[0]} | {rows[1]} |")
 
 
-
 def print_breakdown(ds, ids: list[str], sets: dict, classes: list[str]) -> None:
+    from bench_retrain import gt_labels
     frames_by_seq = {}
     for sid in ids:
         seq = ds.sequence(sid)
         frames_by_seq[sid] = [seq.frame(i) for i in range(len(seq))]
+    gt_by_seq = {sid: gt_labels(frames) for sid, frames in frames_by_seq.items()}
     print("\nBy points in the box and by range: labels, their precision (%), the ground truth a "
           "label could hold and its recall (%), one-to-one at BEV IoU > 0.25; +-60 deg, < 75 m\n")
     print("| method | stage | class | by | bin | labels | precision | ground truth | recall |")
@@ -198,7 +198,7 @@ def print_breakdown(ds, ids: list[str], sets: dict, classes: list[str]) -> None:
     found = {}
     for (method, stage), by_seq in sets.items():
         for cls in classes:
-            r = breakdown(frames_by_seq, by_seq, cls)
+            r = breakdown(frames_by_seq, gt_by_seq, by_seq, cls)
             found[(method, stage, cls)] = r
             for by, rows in r["rows"].items():
                 for b, n, p, g, rec in rows:
